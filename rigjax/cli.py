@@ -1,27 +1,110 @@
-"""The ``rigjax`` command line: rig | animate | demo | eval | learn."""
+"""The ``rigjax`` command line: rig | animate | demo | eval | learn.
+
+Every failure prints one line on stderr and exits with a non-zero status; no traceback.
+"""
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from pathlib import Path
 
 from .errors import RigError
 
 
-def _cmd_demo(args) -> int:
-    from .skeleton import load_skeleton, reduce_skeleton
+def _cmd_rig(args) -> int:
+    from .pipeline import rig
 
-    red = reduce_skeleton(load_skeleton("human"))
-    print(f"human skeleton: {red.full.n_joints} joints, {red.n_joints} after reduction")
+    joints = None
+    if args.joints:
+        from .io.pinocchio import read_skeleton_out
+
+        joints, _ = read_skeleton_out(args.joints)
+    r = rig(
+        args.mesh, args.skeleton, config=args.config, joints=joints,
+        beam_width=args.beam_width, verbose=not args.quiet,
+    )
+    out = r.save(args.out)
+    if not args.quiet:
+        print(f"rigged {args.mesh} in {r.report['timings']['total']:.2f} s -> {out}/", file=sys.stderr)
+    return 0
+
+
+def _cmd_animate(args) -> int:
+    from .pipeline import load_rig, save_animation
+
+    r = load_rig(args.rig_dir)
+    out = save_animation(r, args.motion, args.out, frames=args.frames)
+    print(f"wrote {out}", file=sys.stderr)
+    return 0
+
+
+def _cmd_demo(args) -> int:
+    try:
+        from .demo import run_demo
+    except ImportError:  # the full demo lands with the pipeline stages
+        from .skeleton import load_skeleton, reduce_skeleton
+
+        red = reduce_skeleton(load_skeleton("human"))
+        print(f"human skeleton: {red.full.n_joints} joints, {red.n_joints} after reduction")
+        return 0
+    run_demo(Path(args.out), kind=args.kind, verbose=not args.quiet)
+    return 0
+
+
+def _cmd_eval(args) -> int:
+    from .evaluate import run_eval
+
+    return run_eval(args.split, skeleton=args.skeleton, config=args.config, out=args.out)
+
+
+def _cmd_learn(args) -> int:
+    from .learn import run_learn
+
+    run_learn(args.what, config=args.config, out=args.out)
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="rigjax", description=__doc__)
+    p = argparse.ArgumentParser(prog="rigjax", description="Automatic rigging of 3D characters.")
     sub = p.add_subparsers(dest="command", required=True)
-    d = sub.add_parser("demo", help="rig a built-in procedural character (no downloaded data)")
-    d.add_argument("--out", default="rigjax-demo", help="output folder")
+
+    r = sub.add_parser("rig", help="rig a mesh: skeleton.out, attachment.out, rig.glb, report.json")
+    r.add_argument("mesh", help="mesh file (.obj .off .ply .stl .glb .gltf)")
+    r.add_argument("--skeleton", default="human", help="human|quadruped|horse|centaur or a template .toml")
+    r.add_argument("--out", default="rigjax-out", help="output folder (default: rigjax-out)")
+    r.add_argument("--config", help="TOML with penalty weights and stage overrides")
+    r.add_argument("--joints", help="skeleton.out with joint positions: skip embedding and refinement")
+    r.add_argument("--beam-width", type=int, default=None, help="discrete search beam (0 = unbounded)")
+    r.add_argument("-q", "--quiet", action="store_true", help="no stage timings on stderr")
+    r.set_defaults(func=_cmd_rig)
+
+    a = sub.add_parser("animate", help="play a motion on a rig: animated .glb or a .gif preview")
+    a.add_argument("rig_dir", help="a folder written by 'rigjax rig'")
+    a.add_argument("motion", help="Pinocchio motion .txt or .bvh")
+    a.add_argument("--out", required=True, help="FILE.glb or FILE.gif")
+    a.add_argument("--frames", type=int, default=None, help="number of frames to use (default: all)")
+    a.set_defaults(func=_cmd_animate)
+
+    d = sub.add_parser("demo", help="rig and animate a built-in procedural character (no downloads)")
+    d.add_argument("--out", default="rigjax-demo", help="output folder (default: rigjax-demo)")
+    d.add_argument("--kind", default="biped", choices=["biped", "quadruped"])
+    d.add_argument("-q", "--quiet", action="store_true")
     d.set_defaults(func=_cmd_demo)
+
+    e = sub.add_parser("eval", help="rig a data split and print the evaluation table")
+    e.add_argument("--split", default="dev", choices=["dev", "test"])
+    e.add_argument("--skeleton", default=None, help="override the template of every model")
+    e.add_argument("--config", help="TOML with penalty weights and stage overrides")
+    e.add_argument("--out", help="write the table as JSON here")
+    e.set_defaults(func=_cmd_eval)
+
+    lrn = sub.add_parser("learn", help="relearn penalty weights; writes a weights TOML")
+    lrn.add_argument("what", choices=["discrete", "refine"])
+    lrn.add_argument("--config", required=True, help="configs/learn/*.toml")
+    lrn.add_argument("--out", help="weights TOML to write")
+    lrn.set_defaults(func=_cmd_learn)
     return p
 
 
@@ -35,6 +118,18 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("rigjax: interrupted", file=sys.stderr)
         return 130
+    except MemoryError:
+        print(f"rigjax {args.command}: error: out of memory", file=sys.stderr)
+        return 1
+    except Exception as e:  # a bug, not bad input: still one line unless debugging
+        if os.environ.get("RIGJAX_DEBUG"):
+            raise
+        print(
+            f"rigjax {args.command}: internal error: {type(e).__name__}: {e} "
+            "(set RIGJAX_DEBUG=1 for a traceback)",
+            file=sys.stderr,
+        )
+        return 2
 
 
 if __name__ == "__main__":

@@ -1,0 +1,265 @@
+"""The pipeline: mesh -> discretization -> discrete embedding -> refinement -> bone heat -> Rig.
+
+The only module that knows the order of the stages. Each stage's time goes to stderr (when
+``verbose``) and into ``Rig.report["timings"]``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+import tempfile
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ._config import penalty_weights, read_toml
+from .errors import RefinementError, RigError, SkinningError
+from .mesh import Mesh, load_mesh
+from .skeleton import Skeleton, load_skeleton, reduce_skeleton
+
+_WEIGHT_SECTIONS = ("discrete", "refine")
+
+
+@dataclass(frozen=True, eq=False)
+class Rig:
+    """A rigged character.
+
+    Attributes
+    ----------
+    mesh : Mesh (normalized coordinates inside; ``mesh.to_input`` maps back).
+    skeleton : Skeleton, the template that was embedded.
+    joints : (J, 3) float64, joint positions in the input mesh's coordinates.
+    weights : (V, J-1) float64, bone-heat weights per mesh vertex; column b is the bone from
+        joint b+1 to its parent. Rows sum to 1.
+    report : dict, JSON-serialisable: timings (s per stage and ``total``), counts, penalties,
+        solver status, mesh diagnostics.
+    """
+
+    mesh: Mesh
+    skeleton: Skeleton
+    joints: np.ndarray
+    weights: np.ndarray
+    report: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def parents(self) -> np.ndarray:
+        return np.asarray(self.skeleton.parents, dtype=np.int64)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return self.skeleton.names
+
+    @property
+    def joints_normalized(self) -> np.ndarray:
+        return self.mesh.to_normalized(self.joints)
+
+    @property
+    def vertices(self) -> np.ndarray:
+        """(V, 3) mesh vertices in input coordinates."""
+        return self.mesh.input_vertices
+
+    @property
+    def input_weights(self) -> np.ndarray:
+        """(V_in, J-1) weights in the input file's vertex order."""
+        return self.weights[self.mesh.input_to_mesh]
+
+    def deform(self, pose, *, root_translation=None, method: str = "lbs") -> np.ndarray:
+        """Pose the mesh: ``pose`` is per-joint local rotations (..., J, 3) axis-angle or
+        (..., J, 3, 3) matrices about the rest joints; returns (..., V, 3) input coordinates."""
+        from . import deform
+
+        return np.asarray(
+            deform.pose_mesh(
+                self.vertices, self.weights, self.joints, self.parents, pose,
+                root_translation=root_translation, method=method,
+            )
+        )
+
+    def to_gltf(self, path: str | Path, motion=None) -> Path:
+        """Write a skinned glTF 2.0 binary (``.glb``), optionally animated by ``motion``."""
+        from .io import gltf
+
+        animation = None
+        if motion is not None:
+            animation = motion.to_animation(self.skeleton, self.joints)
+        path = Path(path)
+        gltf.write_rig_glb(
+            path, self.vertices, self.mesh.faces, self.joints, self.parents, self.names,
+            self.weights, animation=animation,
+        )
+        return path
+
+    def save(self, out_dir: str | Path) -> Path:
+        """Write ``skeleton.out``, ``attachment.out``, ``rig.glb`` and ``report.json`` to ``out_dir``.
+
+        Files are written to a temporary folder first and moved in at the end, so a failure
+        never leaves partial output looking complete.
+        """
+        from .io import pinocchio
+
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=".rigjax-", dir=out))
+        try:
+            pinocchio.write_skeleton_out(tmp / "skeleton.out", self.joints, self.parents)
+            pinocchio.write_attachment_out(tmp / "attachment.out", self.input_weights)
+            self.to_gltf(tmp / "rig.glb")
+            (tmp / "report.json").write_text(json.dumps(_jsonable(self.report), indent=2) + "\n")
+            for name in ("skeleton.out", "attachment.out", "rig.glb", "report.json"):
+                os.replace(tmp / name, out / name)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        return out
+
+
+def _jsonable(x):
+    if isinstance(x, Mapping):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    if isinstance(x, str | int | float | bool) or x is None:
+        return x
+    return str(x)
+
+
+class _Stages:
+    """Times the stages and reports them on stderr."""
+
+    def __init__(self, verbose: bool):
+        self.verbose = verbose
+        self.timings: dict[str, float] = {}
+        self.t0 = time.perf_counter()
+
+    def run(self, name: str, fn, *args, **kwargs):
+        t = time.perf_counter()
+        out = fn(*args, **kwargs)
+        dt = time.perf_counter() - t
+        self.timings[name] = self.timings.get(name, 0.0) + dt
+        if self.verbose:
+            print(f"[rigjax] {name:<12s} {dt:7.3f} s", file=sys.stderr, flush=True)
+        return out
+
+    def total(self) -> float:
+        self.timings["total"] = time.perf_counter() - self.t0
+        return self.timings["total"]
+
+
+def load_options(config: str | Path | None) -> tuple[dict[str, list[float]], dict[str, Any]]:
+    """Penalty weights and stage overrides from a user TOML (``rigjax rig --config``)."""
+    weights = penalty_weights(config)
+    overrides = {}
+    if config is not None:
+        data = read_toml(config)
+        overrides = {k: v for k, v in data.items() if k not in _WEIGHT_SECTIONS and isinstance(v, dict)}
+    return weights, overrides
+
+
+def rig(
+    mesh: str | Path | Mesh,
+    skeleton: str | Path | Skeleton = "human",
+    *,
+    config: str | Path | None = None,
+    joints: np.ndarray | None = None,
+    hints: dict | None = None,
+    beam_width: int | None = None,
+    refine: bool = True,
+    verbose: bool = False,
+) -> Rig:
+    """Rig a character.
+
+    Parameters
+    ----------
+    mesh : a mesh file path or a :class:`Mesh`.
+    skeleton : ``"human" | "quadruped" | "horse" | "centaur"``, a template TOML path, or a Skeleton.
+    config : optional TOML with ``[discrete]`` / ``[refine]`` weights and stage overrides.
+    joints : optional (J, 3) joint positions in input coordinates: skips embedding and
+        refinement and skins with them (Pinocchio's ``-skel ... -nofit``).
+    hints : optional ``{joint name: (x, y, z) | ((x, y, z), radius)}`` in input coordinates.
+    beam_width : beam of the discrete search (``0`` = unbounded); default from the config.
+    refine : run the continuous refinement (default True).
+    verbose : print stage timings on stderr.
+    """
+    stages = _Stages(verbose)
+    weights, overrides = load_options(config)
+    m = mesh if isinstance(mesh, Mesh) else stages.run("load", load_mesh, mesh)
+    skel = load_skeleton(skeleton)
+    report: dict[str, Any] = {
+        "source": m.source,
+        "skeleton": skel.name,
+        "mesh": dict(m.diagnostics),
+        "weights": weights,
+    }
+    if joints is not None:
+        J = np.asarray(joints, dtype=np.float64)
+        if J.shape != (skel.n_joints, 3) or not np.all(np.isfinite(J)):
+            raise RigError(
+                f"given joints must be {skel.n_joints} finite 3D points for skeleton {skel.name!r}, "
+                f"got shape {J.shape}"
+            )
+        joints_n = m.to_normalized(J)
+        field_ = None
+    else:
+        joints_n, field_ = _embed(m, skel, weights, overrides, hints, beam_width, refine, stages, report)
+    from .skin import bone_heat
+
+    w, skin_report = stages.run(
+        "attach", bone_heat, m, joints_n, skel.parents, field=field_, params=overrides.get("skin")
+    )
+    w = np.asarray(w, dtype=np.float64)
+    if not np.all(np.isfinite(w)) or (w < 0).any():
+        raise SkinningError(f"{m.source}: bone heat produced invalid weights")
+    report["skin"] = skin_report
+    stages.total()
+    report["timings"] = stages.timings
+    return Rig(m, skel, m.to_input(joints_n), w, report)
+
+
+def _embed(m, skel, weights, overrides, hints, beam_width, refine, stages, report):
+    from .refine import refine_embedding
+    from .search import discrete_embed
+    from .spheres import discretize
+
+    disc = stages.run("discretize", discretize, m, overrides or None)
+    for k, v in disc.timings.items():
+        stages.timings[f"discretize.{k}"] = v
+    report["counts"] = dict(disc.counts)
+    reduced = reduce_skeleton(skel)
+    if hints:
+        hints = {k: _hint_to_normalized(m, v) for k, v in hints.items()}
+    emb = stages.run(
+        "discrete", discrete_embed, disc.graph, reduced, np.asarray(weights["discrete"]),
+        beam_width=beam_width, hints=hints, params=overrides.get("embedding"),
+    )
+    report["discrete"] = {
+        "sites": emb.sites, "penalty": emb.penalty, "basis": emb.basis, **dict(emb.report)
+    }
+    joints_n = np.asarray(emb.joints)
+    if refine:
+        joints_n, rep = stages.run(
+            "refine", refine_embedding, joints_n, skel, disc.field, disc.medial.centres,
+            np.asarray(weights["refine"]), params=overrides.get("refine"),
+        )
+        joints_n = np.asarray(joints_n)
+        if not np.all(np.isfinite(joints_n)):
+            raise RefinementError(f"{m.source}: refinement produced non-finite joints")
+        report["refine"] = rep
+    return joints_n, disc.field
+
+
+def _hint_to_normalized(m: Mesh, v):
+    if isinstance(v, tuple | list) and len(v) == 2 and np.ndim(v[0]) == 1:
+        return (tuple(m.to_normalized(np.asarray(v[0], float))), float(v[1]) * m.scale)
+    return tuple(m.to_normalized(np.asarray(v, float)))
