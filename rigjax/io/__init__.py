@@ -1,0 +1,1 @@
+"""File formats: Pinocchio's ``skeleton.out`` / ``attachment.out`` (:mod:`rigjax.io.pinocchio`)."""
