@@ -64,9 +64,7 @@ def axis_angle_to_matrix(aa):
 def _skew(v):
     x, y, z = v[..., 0], v[..., 1], v[..., 2]
     o = jnp.zeros_like(x)
-    return jnp.stack(
-        [jnp.stack([o, -z, y], -1), jnp.stack([z, o, -x], -1), jnp.stack([-y, x, o], -1)], -2
-    )
+    return jnp.stack([jnp.stack([o, -z, y], -1), jnp.stack([z, o, -x], -1), jnp.stack([-y, x, o], -1)], -2)
 
 
 def quaternion_to_matrix(q):
@@ -97,9 +95,7 @@ def matrix_to_quaternion(r):
     m10, m11, m12 = r[..., 1, 0], r[..., 1, 1], r[..., 1, 2]
     m20, m21, m22 = r[..., 2, 0], r[..., 2, 1], r[..., 2, 2]
     # 4 * (w^2, x^2, y^2, z^2)
-    d = jnp.stack(
-        [1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1
-    )
+    d = jnp.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1)
     s = jnp.sqrt(jnp.maximum(d, 1e-30))  # 2|w|, 2|x|, 2|y|, 2|z|
     # each candidate row is (x, y, z, w) * (2 * that component)
     c_w = jnp.stack([m21 - m12, m02 - m20, m10 - m01, d[..., 0]], -1) / s[..., 0:1]
@@ -145,8 +141,10 @@ def as_rotation_matrix(rotations, n_joints: int | None = None, kind: str = "auto
     """
     r = jnp.asarray(rotations)
     if kind == "auto":
-        if r.ndim >= 2 and r.shape[-2:] == (3, 3) and (
-            n_joints is None or (r.ndim >= 3 and r.shape[-3] == n_joints)
+        if (
+            r.ndim >= 2
+            and r.shape[-2:] == (3, 3)
+            and (n_joints is None or (r.ndim >= 3 and r.shape[-3] == n_joints))
         ):
             kind = "matrix"
         elif r.shape[-1] == 4:

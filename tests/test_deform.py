@@ -60,7 +60,8 @@ def test_fk_formats_agree_and_keep_bone_lengths():
         np.testing.assert_allclose(L, np.linalg.norm(REST[j] - REST[PARENTS[j]]), atol=1e-12)
     np.testing.assert_allclose(np.asarray(p1)[:, 0], REST[0] + trans, atol=1e-12)
     # brute force: joint 2's position is R0 (R1 (rest2 - rest1)) + R0 (rest1 - rest0) + root
-    expect = trans + REST[0] + mats[:, 0] @ (REST[1] - REST[0]) + mats[:, 0] @ mats[:, 1] @ (REST[2] - REST[1])
+    r0, r01 = mats[:, 0], mats[:, 0] @ mats[:, 1]
+    expect = trans + REST[0] + r0 @ (REST[1] - REST[0]) + r01 @ (REST[2] - REST[1])
     np.testing.assert_allclose(np.asarray(p1)[:, 2], expect, atol=1e-12)
 
 
