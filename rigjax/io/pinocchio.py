@@ -28,7 +28,7 @@ __all__ = [
 
 def format_number(x: float) -> str:
     """``x`` as C++'s default ``ostream << double`` prints it (``%g``, 6 significant digits)."""
-    return "%g" % float(x)
+    return f"{float(x):g}"
 
 
 def round_weight(w: np.ndarray) -> np.ndarray:
