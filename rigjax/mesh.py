@@ -1,11 +1,23 @@
-"""Mesh intake: read (trimesh), weld, drop degenerate faces, normalize, diagnose.
+"""Mesh intake: read, weld, drop degenerate and duplicate faces, orient, normalize, diagnose.
 
-Normalized coordinates follow Pinocchio: the mesh is centred in the unit cube with its longest
-bounding-box side 0.9, ``normalized = input * scale + offset``.
+Normalized coordinates follow Pinocchio (``normalizeBoundingBox``): the mesh is centred in the
+unit cube with its longest bounding-box side 0.9, ``normalized = input * scale + offset`` with
+``scale = 0.9 / max extent`` and ``offset = 0.5 - bbox_centre * scale``.
+
+Readers: OBJ with a small reader of its own (trimesh's OBJ loader can drop or reorder vertices
+when normals are present, and per-vertex results must be given back in the file's vertex order);
+OFF, PLY, STL, GLB and glTF through trimesh. A glTF scene is merged into one mesh with its node
+transforms applied; a *skinned* glTF mesh is placed by its skin instead (the glTF rule: the mesh
+node's own transform is ignored, the vertices go to ``joint_world @ inverse_bind``), so it lands in
+the frame of its joints. The input file is only ever read.
+
+Open meshes, several components and overlapping parts are accepted and described in
+``Mesh.diagnostics`` (a JSON-serialisable dict); only unusable input raises :class:`MeshError`.
 """
 
 from __future__ import annotations
 
+import base64
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,12 +36,16 @@ class Mesh:
 
     Attributes
     ----------
-    vertices : (V, 3) float64, normalized coordinates.
-    faces : (F, 3) int64.
+    vertices : (V, 3) float64, normalized coordinates (only vertices used by a face).
+    faces : (F, 3) int64, indices into ``vertices``, consistently oriented where possible.
     scale : float and offset : (3,) float64, ``normalized = input * scale + offset``.
-    input_to_mesh : (V_in,) int64, for each vertex of the input file its welded vertex index.
+    input_to_mesh : (V_in,) int64, for each vertex of the input its vertex in ``vertices``, or
+        ``-1`` for an input vertex no face uses (dropped, as the original does). The input order is
+        the file's for OBJ, trimesh's order for the other formats (a glTF scene: its meshes
+        concatenated in scene-graph order).
     source : str, where the mesh came from (a path or ``"<arrays>"``).
-    diagnostics : dict, components, boundary / non-manifold edges, what was repaired.
+    diagnostics : dict, JSON-serialisable: components, boundary / non-manifold edges, what was
+        repaired (see :func:`mesh_from_arrays`).
     """
 
     vertices: np.ndarray
@@ -44,119 +60,564 @@ class Mesh:
     def n_vertices(self) -> int:
         return len(self.vertices)
 
+    @property
+    def n_faces(self) -> int:
+        return len(self.faces)
+
     def to_input(self, points: np.ndarray) -> np.ndarray:
         """Normalized -> input coordinates, any (..., 3)."""
-        return (np.asarray(points) - self.offset) / self.scale
+        return (np.asarray(points, dtype=np.float64) - self.offset) / self.scale
 
     def to_normalized(self, points: np.ndarray) -> np.ndarray:
         """Input -> normalized coordinates, any (..., 3)."""
-        return np.asarray(points) * self.scale + self.offset
+        return np.asarray(points, dtype=np.float64) * self.scale + self.offset
 
     @property
     def input_vertices(self) -> np.ndarray:
+        """(V, 3) the mesh vertices in input coordinates."""
         return self.to_input(self.vertices)
 
+    def to_input_order(self, values: np.ndarray, fill: float = np.nan) -> np.ndarray:
+        """Per-vertex values (V, ...) -> (V_in, ...) in the input's vertex order.
 
-def _read(path: Path):
+        Input vertices that were dropped (unreferenced) get ``fill``; welded duplicates share a value.
+        """
+        values = np.asarray(values)
+        if len(values) != self.n_vertices:
+            raise ValueError(f"expected {self.n_vertices} per-vertex values, got {len(values)}")
+        dtype = np.result_type(values.dtype, np.asarray(fill).dtype)
+        out = np.full((len(self.input_to_mesh),) + values.shape[1:], fill, dtype=dtype)
+        used = self.input_to_mesh >= 0
+        out[used] = values[self.input_to_mesh[used]]
+        return out
+
+    def to_trimesh(self, input_coordinates: bool = False):
+        """A ``trimesh.Trimesh`` of this mesh (normalized, or input coordinates), not processed."""
+        import trimesh
+
+        V = self.input_vertices if input_coordinates else self.vertices
+        return trimesh.Trimesh(vertices=V.copy(), faces=self.faces.copy(), process=False)
+
+
+# --------------------------------------------------------------------------------------------- reading
+def _read_obj(path: Path) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+    """Vertices (file order) and fan-triangulated faces of an OBJ file (``v`` and ``f`` lines only)."""
+    try:
+        text = path.read_bytes().decode("utf-8", errors="replace")
+    except OSError as e:
+        raise MeshError(f"{path}: cannot read ({e.strerror})") from None
+    verts: list[list[float]] = []
+    tris: list[tuple[int, int, int]] = []
+    polygons = skipped = 0
+    for lineno, line in enumerate(text.splitlines(), 1):
+        tok = line.split()
+        if not tok:
+            continue
+        if tok[0] == "v":
+            try:
+                verts.append([float(t) for t in tok[1:4]])
+            except ValueError:
+                raise MeshError(f"{path}: line {lineno}: bad vertex {line.strip()[:60]!r}") from None
+            if len(verts[-1]) != 3:
+                raise MeshError(f"{path}: line {lineno}: a vertex needs 3 coordinates")
+        elif tok[0] == "f":
+            idx = []
+            n = len(verts)
+            for t in tok[1:]:
+                try:
+                    i = int(t.split("/", 1)[0])
+                except ValueError:
+                    raise MeshError(f"{path}: line {lineno}: bad face {line.strip()[:60]!r}") from None
+                i = i - 1 if i > 0 else n + i  # OBJ is 1-based; negative = relative to the end
+                if not 0 <= i < n:
+                    raise MeshError(f"{path}: line {lineno}: face index {t} out of range (1..{n})")
+                idx.append(i)
+            if len(idx) < 3:
+                skipped += 1
+                continue
+            polygons += len(idx) > 3
+            # Fan triangulation (a0, a[j-1], a[j]), as the original reader does.
+            tris.extend((idx[0], idx[j - 1], idx[j]) for j in range(2, len(idx)))
+    V = np.array(verts, dtype=np.float64).reshape(-1, 3)
+    F = np.array(tris, dtype=np.int64).reshape(-1, 3)
+    return V, F, {"polygons_triangulated": polygons, "faces_skipped": skipped}
+
+
+def _gltf_document(path: Path) -> tuple[dict[str, Any], bytes | None]:
+    """The JSON of a .gltf / .glb file and the GLB's binary chunk (None for .gltf)."""
+    import json
+    import struct
+
+    data = path.read_bytes()
+    if data[:4] != b"glTF":
+        return json.loads(data.decode("utf-8")), None
+    _, _, length = struct.unpack_from("<4sII", data, 0)
+    pos, doc, blob = 12, None, None
+    while pos + 8 <= min(length, len(data)):
+        size, kind = struct.unpack_from("<II", data, pos)
+        chunk = data[pos + 8 : pos + 8 + size]
+        if kind == 0x4E4F534A:  # "JSON"
+            doc = json.loads(chunk.decode("utf-8"))
+        elif kind == 0x004E4942 and blob is None:  # "BIN"
+            blob = chunk
+        pos += 8 + size
+    if doc is None:
+        raise ValueError("no JSON chunk")
+    return doc, blob
+
+
+def _gltf_placements(path: Path) -> tuple[dict[int, np.ndarray], dict[str, int]]:
+    """Bind-pose placements (4, 4) of the glTF mesh nodes that a skin moves, and trimesh's node names.
+
+    A skinned mesh node goes to ``C = W_j @ IBM_j`` (joint rest world matrix times inverse bind
+    matrix), shared by every joint whose rest pose is its bind pose; when fewer than half the joints
+    agree, the skin's root joint decides. An unskinned mesh riding on a joint (a rigid part) moves
+    with that joint from its rest to its bind pose. Other nodes keep their node transform.
+    Returns ``({node index: placement}, {trimesh frame name: node index})``.
+    """
+    from trimesh.util import unique_name
+
+    doc, blob = _gltf_document(path)
+    nodes = doc.get("nodes", [])
+    skins = doc.get("skins", [])
+    # trimesh's loader names scene-graph frames like this (replayed to find the nodes again).
+    frames: dict[str, int] = {}
+    counts: dict[str | None, int] = {}
+    for i, n in enumerate(nodes):
+        frames[unique_name(n.get("name", str(i)), frames, counts=counts)] = i
+    if not skins:
+        return {}, frames
+    parent = {c: i for i, n in enumerate(nodes) for c in n.get("children", [])}
+
+    def local(n: dict[str, Any]) -> np.ndarray:
+        if "matrix" in n:
+            return np.asarray(n["matrix"], dtype=np.float64).reshape(4, 4).T
+        T = np.eye(4)
+        T[:3, 3] = n.get("translation", [0.0, 0.0, 0.0])
+        x, y, z, w = n.get("rotation", [0.0, 0.0, 0.0, 1.0])
+        R = np.eye(4)
+        R[:3, :3] = [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+        return T @ R @ np.diag(list(n.get("scale", [1.0, 1.0, 1.0])) + [1.0])
+
+    world_cache: dict[int, np.ndarray] = {}
+
+    def world(i: int) -> np.ndarray:
+        chain = [i]
+        while chain[-1] in parent and chain[-1] not in world_cache:
+            chain.append(parent[chain[-1]])
+            if len(chain) > len(nodes) + 1:
+                raise ValueError("the node hierarchy has a cycle")
+        M = world_cache.get(chain[-1], None)
+        if M is None:
+            M = local(nodes[chain[-1]])
+            world_cache[chain[-1]] = M
+        for k in reversed(chain[:-1]):
+            M = M @ local(nodes[k])
+            world_cache[k] = M
+        return world_cache[i]
+
+    def buffer(i: int) -> bytes:
+        uri = doc["buffers"][i].get("uri")
+        if uri is None:
+            if blob is None:
+                raise ValueError("a buffer without uri outside a GLB")
+            return blob
+        if uri.startswith("data:"):
+            return base64.b64decode(uri.split(",", 1)[1])
+        return (path.parent / uri).read_bytes()
+
+    def matrices(acc_index: int) -> np.ndarray:
+        acc = doc["accessors"][acc_index]
+        if acc.get("componentType") != 5126 or acc.get("type") != "MAT4":
+            raise ValueError("inverse bind matrices must be float32 MAT4")
+        view = doc["bufferViews"][acc["bufferView"]]
+        data = buffer(view["buffer"])
+        start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
+        stride = view.get("byteStride", 64)
+        rows = [np.frombuffer(data, np.float32, 16, start + k * stride) for k in range(acc["count"])]
+        return np.array(rows, dtype=np.float64).reshape(-1, 4, 4).transpose(0, 2, 1)
+
+    placement_of_skin, bind_of_joint = [], {}
+    for skin in skins:
+        joints = list(skin.get("joints", []))
+        if not joints:
+            placement_of_skin.append(None)
+            continue
+        ibm = matrices(skin["inverseBindMatrices"]) if "inverseBindMatrices" in skin else None
+        inv_bind = [ibm[k] if ibm is not None else np.eye(4) for k in range(len(joints))]
+        C = np.array([world(j) @ inv_bind[k] for k, j in enumerate(joints)])
+        tol = 1e-5 * max(1.0, float(np.abs(C).max()))
+        agree = np.array([(np.abs(C - C[k]).max(axis=(1, 2)) <= tol).sum() for k in range(len(C))])
+        best = int(np.argmax(agree))
+        if agree[best] * 2 < len(C):
+            jset = set(joints)
+            roots = [k for k, j in enumerate(joints) if parent.get(j) not in jset]
+            best = roots[0] if roots else 0
+        placement_of_skin.append(C[best])
+        for k, j in enumerate(joints):
+            bind_of_joint.setdefault(j, C[best] @ np.linalg.inv(inv_bind[k]))  # the joint's bind world
+    placements = {}
+    for i, n in enumerate(nodes):
+        if "mesh" not in n:
+            continue
+        if "skin" in n and placement_of_skin[n["skin"]] is not None:
+            placements[i] = placement_of_skin[n["skin"]]
+            continue
+        a = parent.get(i)
+        while a is not None and a not in bind_of_joint:
+            a = parent.get(a)
+        if a is not None:  # a rigid part riding on joint a
+            placements[i] = bind_of_joint[a] @ np.linalg.inv(world(a)) @ world(i)
+    return placements, frames
+
+
+def _merge_scene(scene, path: Path, diag: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """One (V, F) from every triangle geometry of a trimesh Scene, in world coordinates."""
     import trimesh
 
+    placements: dict[int, np.ndarray] = {}
+    frames: dict[str, int] = {}
+    if path.suffix.lower() in (".glb", ".gltf"):
+        try:
+            placements, frames = _gltf_placements(path)
+        except Exception as e:  # a skin we cannot interpret: fall back to the node transforms
+            diag["skin_placement_error"] = f"{type(e).__name__}: {e}"
+    parents = scene.graph.transforms.parents
+    Vs, Fs = [], []
+    n_placed = n_other = 0
+    offset = 0
+    for node in scene.graph.nodes_geometry:
+        T, geom_name = scene.graph[node]
+        geom = scene.geometry.get(geom_name)
+        if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
+            n_other += 1
+            continue
+        gltf_node = frames.get(node, frames.get(parents.get(node)))
+        if gltf_node in placements:
+            T = placements[gltf_node]
+            n_placed += 1
+        V = np.asarray(geom.vertices, dtype=np.float64)
+        F = np.asarray(geom.faces, dtype=np.int64)
+        T = np.asarray(T, dtype=np.float64)
+        V = V @ T[:3, :3].T + T[:3, 3]
+        if np.linalg.det(T[:3, :3]) < 0:  # a mirroring transform turns the faces inside out
+            F = F[:, ::-1]
+        Vs.append(V)
+        Fs.append(F + offset)
+        offset += len(V)
+    diag["scene_geometries"] = len(Vs)
+    if n_placed:
+        diag["geometries_placed_by_skin"] = n_placed
+    if n_other:
+        diag["non_triangle_geometries_ignored"] = n_other
+    if not Vs:
+        return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
+    return np.concatenate(Vs), np.concatenate(Fs)
+
+
+def _read(path: Path) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     if not path.exists():
         raise MeshError(f"{path}: no such file")
     if path.is_dir():
         raise MeshError(f"{path}: is a directory, not a mesh file")
-    if path.suffix.lower() not in SUPPORTED_SUFFIXES:
+    suffix = path.suffix.lower()
+    if suffix not in SUPPORTED_SUFFIXES:
         raise MeshError(
-            f"{path}: unsupported format {path.suffix!r} (use {', '.join(SUPPORTED_SUFFIXES)})"
+            f"{path}: unsupported format {path.suffix or '(no extension)'!r} "
+            f"(use {', '.join(SUPPORTED_SUFFIXES)})"
         )
+    if path.stat().st_size == 0:
+        raise MeshError(f"{path}: empty file")
+    if suffix == ".obj":
+        return _read_obj(path)
+
+    import trimesh
+
+    diag: dict[str, Any] = {}
     try:
-        loaded = trimesh.load(str(path), process=False, maintain_order=True)
+        loaded = trimesh.load(str(path), file_type=suffix[1:], process=False, maintain_order=True)
     except Exception as e:  # trimesh raises many types for corrupt files
-        raise MeshError(f"{path}: cannot read mesh ({type(e).__name__}: {e})") from None
-    if isinstance(loaded, trimesh.Scene):
-        # Merge every geometry with its node transform applied.
-        try:
-            loaded = loaded.to_geometry() if hasattr(loaded, "to_geometry") else loaded.dump(concatenate=True)
-        except Exception as e:
-            raise MeshError(f"{path}: cannot merge the scene's meshes ({e})") from None
-    if not hasattr(loaded, "faces") or not hasattr(loaded, "vertices"):
-        raise MeshError(f"{path}: contains no triangle mesh")
-    return np.asarray(loaded.vertices, dtype=np.float64), np.asarray(loaded.faces, dtype=np.int64)
+        msg = " ".join(str(e).split())[:120]
+        raise MeshError(f"{path}: cannot read {suffix[1:].upper()} ({type(e).__name__}: {msg})") from None
+    try:
+        if isinstance(loaded, trimesh.Scene):
+            V, F = _merge_scene(loaded, path, diag)
+        elif isinstance(loaded, trimesh.Trimesh):
+            V, F = np.asarray(loaded.vertices, np.float64), np.asarray(loaded.faces, np.int64)
+        else:
+            n = len(getattr(loaded, "vertices", ()))
+            raise MeshError(f"{path}: contains no triangles ({type(loaded).__name__} with {n} points)")
+    except MeshError:
+        raise
+    except Exception as e:
+        raise MeshError(f"{path}: cannot merge the file's meshes ({type(e).__name__}: {e})") from None
+    return V.reshape(-1, 3), F.reshape(-1, 3), diag
 
 
-def load_mesh(path: str | Path) -> Mesh:
-    """Read a mesh file (OBJ, OFF, PLY, STL, GLB/glTF) and prepare it. Raises :class:`MeshError`."""
+def load_mesh(path: str | Path, params: dict[str, Any] | None = None) -> Mesh:
+    """Read a mesh file (OBJ, OFF, PLY, STL, GLB/glTF) and prepare it (:func:`mesh_from_arrays`).
+
+    Parameters
+    ----------
+    path : the file; it is only read.
+    params : optional overrides of the ``[normalize]`` parameters.
+
+    Raises
+    ------
+    MeshError : one line naming the file and the problem (missing, unreadable, empty, non-finite,
+        zero extent...).
+    """
     path = Path(path)
-    V, F = _read(path)
-    return mesh_from_arrays(V, F, source=str(path))
+    V, F, diag = _read(path)
+    return mesh_from_arrays(V, F, source=str(path), params=params, _read_diag=diag)
 
 
-def mesh_from_arrays(vertices, faces, source: str = "<arrays>") -> Mesh:
-    """Prepare a mesh given as arrays: weld exact duplicates, drop degenerate faces, normalize."""
-    V = np.asarray(vertices, dtype=np.float64)
+# ---------------------------------------------------------------------------------------- preparation
+def _weld(V: np.ndarray, tol: float) -> np.ndarray:
+    """For each vertex the index of its representative (first occurrence within ``tol``), (V,) int64."""
+    _, first, inverse = np.unique(V, axis=0, return_index=True, return_inverse=True)
+    rep = first[inverse.reshape(-1)]
+    if tol > 0 and len(first) > 1:
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+        from scipy.spatial import cKDTree
+
+        U = np.sort(first)
+        pairs = cKDTree(V[U]).query_pairs(tol, output_type="ndarray")
+        if len(pairs):
+            A = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(U), len(U)))
+            _, label = connected_components(A, directed=False)
+            lowest = np.full(label.max() + 1, len(U))
+            np.minimum.at(lowest, label, np.arange(len(U)))
+            remap = np.empty(len(V), np.int64)
+            remap[U] = U[lowest[label]]
+            rep = remap[rep]
+    return rep.astype(np.int64)
+
+
+def _parity(F: np.ndarray) -> np.ndarray:
+    """(F,) bool, whether each face lists its vertices as an even rotation of (min, mid, max)."""
+    key = np.sort(F, axis=1)
+    rot = np.argmin(F, axis=1)
+    G0 = np.take_along_axis(F, np.stack([rot, (rot + 1) % 3, (rot + 2) % 3], 1), 1)
+    return G0[:, 1] == key[:, 1]
+
+
+def _clean_faces(F: np.ndarray, V: np.ndarray, area_tol: float) -> tuple[np.ndarray, dict[str, int]]:
+    """Drop collapsed / zero-area faces, repeated faces, and opposite pairs (an internal membrane)."""
+    rep = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 0] == F[:, 2])
+    area2 = np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+    zero = ~rep & (area2 <= area_tol)
+    keep = ~rep & ~zero
+    idx = np.flatnonzero(keep)
+    G = F[idx]
+    # Orientation-independent key (sorted triple) and orientation (even/odd rotation of the sorted one).
+    key = np.sort(G, axis=1)
+    orient = _parity(G)
+    _, group = np.unique(key, axis=0, return_inverse=True)
+    group = group.reshape(-1)
+    cls = group * 2 + orient
+    _, first = np.unique(cls, return_index=True)
+    repeated = np.ones(len(G), bool)
+    repeated[first] = False  # the later copies of the same oriented face
+    has = np.zeros((group.max() + 1 if len(group) else 0, 2), bool)
+    has[group, orient.astype(int)] = True
+    opposite = has[group].all(1) & ~repeated  # one face of each orientation left: drop both
+    keep[idx[repeated | opposite]] = False
+    return F[keep], {
+        "collapsed_faces_removed": int(rep.sum()),
+        "zero_area_faces_removed": int(zero.sum()),
+        "duplicate_faces_removed": int(repeated.sum()),
+        "opposite_face_pairs_removed": int(opposite.sum() // 2),
+    }
+
+
+def _edges(F: np.ndarray):
+    """Undirected edge ids per face corner, edge list, and use counts."""
+    d = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    e, inv, counts = np.unique(np.sort(d, axis=1), axis=0, return_inverse=True, return_counts=True)
+    return d, e, inv.reshape(-1), counts
+
+
+def _components(F: np.ndarray, n: int) -> tuple[int, np.ndarray]:
+    """Vertex-connected components: count and a label per face."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    r = np.repeat(F[:, 0], 2)
+    c = F[:, 1:].ravel()
+    A = sp.coo_matrix((np.ones(len(r)), (r, c)), shape=(n, n))
+    _, lab = connected_components(A, directed=False)
+    _, face_label = np.unique(lab[F[:, 0]], return_inverse=True)
+    face_label = face_label.reshape(-1)
+    return int(face_label.max() + 1) if len(F) else 0, face_label
+
+
+def _orient(V: np.ndarray, F: np.ndarray, diag: dict[str, Any]) -> np.ndarray:
+    """Make the winding consistent (BFS) where it is not, then turn closed inside-out parts outward."""
+    d, _, inv, counts = _edges(F)
+    # A manifold edge is consistent when its two faces traverse it in opposite directions.
+    forward = d[:, 0] < d[:, 1]
+    fwd_count = np.bincount(inv, weights=forward, minlength=len(counts))
+    bad = (counts == 2) & (fwd_count != 1)
+    diag["inconsistent_edges"] = int(bad.sum())
+    reoriented = 0
+    if bad.any():
+        import igl
+
+        G, _ = igl.bfs_orient(F)
+        G = np.asarray(G, dtype=np.int64)
+        reoriented = int((_parity(G) != _parity(F)).sum())
+        F = G
+    diag["faces_reoriented"] = reoriented
+    n_comp, label = _components(F, len(V))
+    _, _, inv, counts = _edges(F)
+    open_edge = counts[inv] != 2  # per corner edge
+    open_face = open_edge.reshape(3, -1).any(0)
+    closed = np.bincount(label, weights=open_face, minlength=n_comp) == 0
+    # Signed volume per component (about the mesh centre; exact for a closed part).
+    c = V.mean(0)
+    a, b, e = V[F[:, 0]] - c, V[F[:, 1]] - c, V[F[:, 2]] - c
+    vol = np.bincount(label, weights=np.einsum("ij,ij->i", a, np.cross(b, e)) / 6.0, minlength=n_comp)
+    flip = closed & (vol < 0)
+    if flip.any():
+        f = flip[label]
+        F = F.copy()
+        F[f] = F[f][:, ::-1]
+    diag["components_flipped"] = int(flip.sum())
+    return F
+
+
+def _overlaps(V: np.ndarray, F: np.ndarray, label: np.ndarray, n_comp: int, max_faces: int) -> int | None:
+    """Number of components with a vertex inside another part (winding number > 0.5), or None (skipped)."""
+    if n_comp < 2:
+        return 0
+    if len(F) > max_faces:
+        return None
+    import igl
+
+    w_all = igl.fast_winding_number(V, F, V)
+    hit = 0
+    for k in range(n_comp):
+        Fk = F[label == k]
+        vk = np.unique(Fk)
+        w_own = igl.fast_winding_number(V, Fk, V[vk])
+        hit += bool(np.any(np.abs(w_all[vk] - w_own) > 0.5))
+    return hit
+
+
+def mesh_from_arrays(
+    vertices,
+    faces,
+    source: str = "<arrays>",
+    params: dict[str, Any] | None = None,
+    _read_diag: dict[str, Any] | None = None,
+) -> Mesh:
+    """Prepare a mesh given as arrays; the arrays are not modified.
+
+    Steps: weld coincident vertices (within ``weld_tolerance`` times the bounding-box diagonal,
+    keeping the first occurrence's position), drop collapsed and zero-area faces, repeated faces
+    and opposite face pairs (internal membranes, as the original's ``fixDupFaces``), drop vertices
+    no face uses (keeping the others' order), make the winding consistent and closed parts face
+    outward, normalize.
+
+    Parameters
+    ----------
+    vertices : (V_in, 3) float, input coordinates.
+    faces : (F, 3) int, indices into ``vertices``.
+    source : str, named in error messages and kept in ``Mesh.source``.
+    params : optional overrides of the ``[normalize]`` parameters.
+
+    Returns
+    -------
+    Mesh, whose ``diagnostics`` holds input counts, repair counts (``welded_vertices``,
+    ``collapsed_faces_removed``, ``zero_area_faces_removed``, ``duplicate_faces_removed``,
+    ``opposite_face_pairs_removed``, ``unreferenced_vertices``, ``faces_reoriented``,
+    ``components_flipped``) and topology (``components``, ``component_faces``, ``closed_components``,
+    ``boundary_edges``, ``non_manifold_edges``, ``watertight``, ``overlapping_components``).
+
+    Raises
+    ------
+    MeshError : no vertices or triangles, bad shapes or indices, non-finite coordinates, zero
+        extent, or no triangle left after the repairs.
+    """
+    p = dict(stage_params("normalize"))
+    p.update(params or {})
+    V = np.array(vertices, dtype=np.float64)
     F = np.asarray(faces)
     if V.ndim != 2 or V.shape[1] != 3 or len(V) == 0:
         raise MeshError(f"{source}: no vertices (expected an (n, 3) array, got shape {V.shape})")
     if F.ndim != 2 or F.shape[1] != 3 or len(F) == 0:
         raise MeshError(f"{source}: no triangles (expected an (m, 3) array, got shape {F.shape})")
-    if not np.all(np.isfinite(V)):
-        raise MeshError(f"{source}: {int((~np.isfinite(V)).any(1).sum())} vertices are not finite")
+    if not np.issubdtype(F.dtype, np.integer):
+        if not np.all(np.isfinite(F)) or np.any(F != np.round(F)):
+            raise MeshError(f"{source}: face indices must be integers")
     F = F.astype(np.int64)
     if F.min() < 0 or F.max() >= len(V):
         raise MeshError(f"{source}: face indices out of range [0, {len(V)})")
+    bad = ~np.isfinite(V).all(1)
+    if bad.any():
+        first = int(np.flatnonzero(bad)[0])
+        raise MeshError(f"{source}: {int(bad.sum())} vertices are not finite (first: vertex {first})")
     diag: dict[str, Any] = {"input_vertices": int(len(V)), "input_faces": int(len(F))}
-    # Weld exactly coincident vertices, keeping first-occurrence order.
-    _, first, inverse = np.unique(V, axis=0, return_index=True, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    order = np.argsort(first)
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    input_to_mesh = rank[inverse]
-    Vw = V[np.sort(first)]
-    Fw = input_to_mesh[F]
-    diag["welded_vertices"] = int(len(V) - len(Vw))
-    # Drop degenerate (repeated index or zero-area) faces and duplicate faces.
-    rep = (Fw[:, 0] == Fw[:, 1]) | (Fw[:, 1] == Fw[:, 2]) | (Fw[:, 0] == Fw[:, 2])
-    area2 = np.linalg.norm(np.cross(Vw[Fw[:, 1]] - Vw[Fw[:, 0]], Vw[Fw[:, 2]] - Vw[Fw[:, 0]]), axis=1)
-    degenerate = rep | (area2 <= 1e-14 * max(1.0, float(np.ptp(Vw, axis=0).max()) ** 2))
-    _, uniq = np.unique(np.sort(Fw, axis=1), axis=0, return_index=True)
-    dup = np.ones(len(Fw), bool)
-    dup[uniq] = False
-    keep = ~degenerate & ~dup
-    diag["degenerate_faces_removed"] = int(degenerate.sum())
-    diag["duplicate_faces_removed"] = int((dup & ~degenerate).sum())
-    Fw = Fw[keep]
+    diag.update(_read_diag or {})
+    lo, hi = V.min(0), V.max(0)
+    diagonal = float(np.linalg.norm(hi - lo))
+    if not diagonal > 0:
+        raise MeshError(f"{source}: zero extent (all {len(V)} vertices coincide)")
+
+    # 1. Weld.
+    rep = _weld(V, float(p.get("weld_tolerance", 0.0)) * diagonal)
+    diag["welded_vertices"] = int(len(V) - len(np.unique(rep)))
+    # 2. Faces.
+    Fw, counts = _clean_faces(rep[F], V, float(p.get("degenerate_area", 1e-14)) * diagonal**2)
+    diag.update(counts)
     if len(Fw) == 0:
-        raise MeshError(f"{source}: every triangle is degenerate")
-    lo, hi = Vw.min(0), Vw.max(0)
+        raise MeshError(f"{source}: no triangle left after removing degenerate and duplicate faces")
+    # 3. Compact: keep the vertices some face uses, in input order.
+    used = np.zeros(len(V), bool)
+    used[Fw.ravel()] = True
+    new_index = np.full(len(V), -1, np.int64)
+    new_index[used] = np.arange(int(used.sum()))
+    input_to_mesh = new_index[rep]
+    diag["unreferenced_vertices"] = int((input_to_mesh < 0).sum())
+    Vc = V[used]
+    Fc = new_index[Fw]
+    # 4. Orientation.
+    Fc = _orient(Vc, Fc, diag)
+    # 5. Normalize (bounding box of the vertices kept, as the original after fixDupFaces).
+    lo, hi = Vc.min(0), Vc.max(0)
     extent = float((hi - lo).max())
     if not extent > 0:
-        raise MeshError(f"{source}: zero extent (all vertices coincide)")
-    side = stage_params("normalize").get("longest_side", 0.9)
-    scale = side / extent
+        raise MeshError(f"{source}: zero extent (the faces' vertices coincide)")
+    scale = float(p.get("longest_side", 0.9)) / extent
     offset = 0.5 - 0.5 * (lo + hi) * scale
-    Vn = Vw * scale + offset
-    diag.update(_topology(Fw, len(Vn)))
-    return Mesh(Vn, Fw, float(scale), offset, input_to_mesh.astype(np.int64), source, diag)
+    Vn = Vc * scale + offset
+    # 6. Topology.
+    diag.update(_topology(Vn, Fc, int(p.get("overlap_check_max_faces", 200000))))
+    return Mesh(Vn, Fc, float(scale), offset, input_to_mesh, source, diag)
 
 
-def _topology(F: np.ndarray, n_vertices: int) -> dict[str, Any]:
-    """Connected components, boundary and non-manifold edges, unreferenced vertices."""
-    import scipy.sparse as sp
-    from scipy.sparse.csgraph import connected_components
-
-    e = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
-    _, counts = np.unique(e, axis=0, return_counts=True)
-    used = np.zeros(n_vertices, bool)
-    used[F.ravel()] = True
-    A = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n_vertices, n_vertices))
-    n_comp, labels = connected_components(A, directed=False)
-    n_comp_used = len(np.unique(labels[used]))
+def _topology(V: np.ndarray, F: np.ndarray, overlap_max_faces: int) -> dict[str, Any]:
+    """Connected components, boundary and non-manifold edges, overlapping parts."""
+    n_comp, label = _components(F, len(V))
+    _, _, inv, counts = _edges(F)
+    open_face = (counts[inv] != 2).reshape(3, -1).any(0)
+    comp_faces = np.bincount(label, minlength=n_comp)
+    closed = np.bincount(label, weights=open_face, minlength=n_comp) == 0
+    order = np.argsort(-comp_faces, kind="stable")
     return {
-        "vertices": int(n_vertices),
+        "vertices": int(len(V)),
         "faces": int(len(F)),
-        "components": int(n_comp_used),
+        "components": n_comp,
+        "component_faces": [int(x) for x in comp_faces[order][:20]],
+        "closed_components": int(closed.sum()),
         "boundary_edges": int((counts == 1).sum()),
         "non_manifold_edges": int((counts > 2).sum()),
-        "unreferenced_vertices": int((~used).sum()),
         "watertight": bool((counts == 2).all()),
+        "overlapping_components": _overlaps(V, F, label, n_comp, overlap_max_faces),
     }

@@ -1,0 +1,327 @@
+"""Mesh intake: readers, repairs, diagnostics, normalization against the original, errors."""
+
+import hashlib
+import json
+import re
+
+import numpy as np
+import pytest
+import trimesh
+from conftest import REFERENCE, require_shared
+from scipy.spatial import cKDTree
+
+from rigjax.errors import MeshError
+from rigjax.mesh import Mesh, load_mesh, mesh_from_arrays
+from rigjax.procedural import make_box, make_open_sphere, make_sphere, make_two_spheres
+
+REFERENCE_MESHES = {
+    "test": ("pinocchio_demo", "test.obj"),
+    "cheb": ("pinocchio_demo", "cheb.obj"),
+    **{f"Model{i}": ("cosmic_blobs", f"Model{i}.obj") for i in range(1, 9)},
+}
+
+
+def obj_vertices(path):
+    """The ``v`` lines of an OBJ file, in file order (an independent reader)."""
+    rows = [line.split()[1:4] for line in open(path) if line.startswith("v ")]
+    return np.array(rows, dtype=np.float64)
+
+
+def write_obj(path, V, F):
+    with open(path, "w") as f:
+        f.writelines(f"v {float(x)!r} {float(y)!r} {float(z)!r}\n" for x, y, z in V)
+        f.writelines(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in F)
+    return path
+
+
+def signed_volume(V, F):
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    return float(np.einsum("ij,ij->", a, np.cross(b, c)) / 6.0)
+
+
+def assert_same_point_set(A, B, tol):
+    assert len(A) == len(B)
+    assert cKDTree(B).query(A)[0].max() < tol and cKDTree(A).query(B)[0].max() < tol
+
+
+# ------------------------------------------------------------------------------ against the original
+@pytest.mark.parametrize("name", list(REFERENCE_MESHES))
+def test_normalization_and_vertices_match_original(name):
+    path = require_shared("corpus", *REFERENCE_MESHES[name])
+    log = (require_shared("reference", "pinocchio") / f"{name}_log.txt").read_text()
+    m = re.search(r"normalize: scale=(\S+) toAdd=(\S+) (\S+) (\S+)", log)
+    scale, offset = float(m.group(1)), np.array([float(m.group(k)) for k in (2, 3, 4)])
+    n_orig = int(re.search(r"Successfully read \S+: (\d+) vertices", log).group(1))
+    mesh = load_mesh(path)
+    assert mesh.scale == pytest.approx(scale, rel=1e-9)
+    np.testing.assert_allclose(mesh.offset, offset, atol=1e-9)
+    # Same vertices in the same order as the file (and as the original after loading).
+    assert mesh.n_vertices == n_orig
+    np.testing.assert_array_equal(mesh.input_to_mesh, np.arange(n_orig))
+    np.testing.assert_allclose(mesh.input_vertices, obj_vertices(path), rtol=0, atol=1e-12)
+    attachment = REFERENCE / f"{name}_attachment.out"
+    if attachment.exists():  # one line per vertex, in the original's vertex order
+        assert sum(1 for _ in attachment.open()) == mesh.n_vertices
+    lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
+    assert (hi - lo).max() == pytest.approx(0.9)
+    np.testing.assert_allclose(0.5 * (lo + hi), 0.5, atol=1e-12)
+    d = mesh.diagnostics
+    assert d["watertight"] and d["components"] == 1 and d["unreferenced_vertices"] == 0
+    json.dumps(d)
+
+
+# ----------------------------------------------------------------------------------------- glTF scenes
+@pytest.mark.parametrize(
+    "model",
+    ["cesium_man/CesiumMan.glb", "male_base_mesh/male_base_mesh.glb", "quaternius_wolf/Wolf.glb",
+     "rigged_simple/RiggedSimple.glb", "spider/gltf_spider_animated.gltf", "fox/Fox.glb"],
+)  # fmt: skip
+def test_gltf_lands_in_the_frame_of_its_joints(model):
+    """The merged scene equals the welded bind-pose mesh written next to it (joints' frame)."""
+    path = require_shared("corpus", "rigged", model)
+    bind = path.parent / (path.name.rsplit(".", 1)[0] + ".bind.obj")
+    m, ref = load_mesh(path), load_mesh(bind)
+    size = np.ptp(ref.input_vertices, 0).max()
+    assert_same_point_set(m.input_vertices, ref.input_vertices, 1e-6 * size)
+    assert m.diagnostics["components"] == ref.diagnostics["components"]
+    assert m.diagnostics["welded_vertices"] > 0 and len(m.input_to_mesh) > m.n_vertices
+    # Every input vertex maps onto its welded copy.
+    scene = trimesh.load(path, process=False)
+    raw = np.concatenate([g.vertices for g in scene.geometry.values()])
+    assert len(raw) == len(m.input_to_mesh)
+
+
+def test_gltf_node_transform_applied():
+    """CesiumMan stores its vertices Z-up under a rotating node: without it the mesh lies on its back."""
+    path = require_shared("corpus", "rigged", "cesium_man", "CesiumMan.glb")
+    scene = trimesh.load(path, process=False)
+    (node,) = scene.graph.nodes_geometry
+    T, geom = scene.graph[node]
+    assert not np.allclose(T, np.eye(4))
+    raw = np.asarray(scene.geometry[geom].vertices)
+    m = load_mesh(path)
+    extent = np.ptp(m.input_vertices, 0)
+    assert np.argmax(extent) == 1, "standing along +y once the node transform is applied"
+    assert np.argmax(np.ptp(raw, 0)) != 1
+    V = m.to_input_order(m.input_vertices)
+    np.testing.assert_allclose(V, raw @ T[:3, :3].T + T[:3, 3], atol=1e-5)
+
+
+def test_scene_built_with_trimesh(tmp_path):
+    """Three boxes under translated, rotated, scaled and mirrored nodes, exported to GLB."""
+    Vb, Fb = make_box((1.0, 2.0, 3.0))
+    rot = trimesh.transformations.rotation_matrix(np.pi / 3, [0, 1, 1])
+    transforms = [
+        trimesh.transformations.translation_matrix([5.0, 0.0, 0.0]),
+        trimesh.transformations.translation_matrix([0.0, -4.0, 1.0]) @ rot @ np.diag([2.0, 2.0, 2.0, 1.0]),
+        np.diag([-1.0, 1.0, 1.0, 1.0]) @ trimesh.transformations.translation_matrix([3.0, 3.0, 3.0]),
+    ]
+    scene = trimesh.Scene()
+    for i, T in enumerate(transforms):
+        scene.add_geometry(trimesh.Trimesh(Vb, Fb, process=False), node_name=f"box{i}", transform=T)
+    path = tmp_path / "boxes.glb"
+    path.write_bytes(scene.export(file_type="glb"))
+    m = load_mesh(path)
+    expected = np.concatenate([Vb @ T[:3, :3].T + T[:3, 3] for T in transforms])
+    assert_same_point_set(m.input_vertices, expected, 1e-5)
+    d = m.diagnostics
+    assert d["components"] == 3 and d["closed_components"] == 3 and d["watertight"]
+    assert d["scene_geometries"] == 3 and d["overlapping_components"] == 0
+    assert d["components_flipped"] == 0, "the mirrored node's faces are turned back outward on reading"
+    assert signed_volume(m.vertices, m.faces) > 0
+    vol = signed_volume(m.input_vertices, m.faces)
+    assert vol == pytest.approx(6.0 * (1 + 8 + 1), rel=1e-6)
+
+
+# --------------------------------------------------------------------------------- readers and repairs
+def test_formats_agree(tmp_path):
+    V, F = make_sphere(1.5, 2, center=(1.0, 2.0, 3.0))
+    ref = mesh_from_arrays(V, F)
+    tm = trimesh.Trimesh(V, F, process=False)
+    for ext in ("obj", "off", "ply", "stl", "glb"):
+        p = tmp_path / f"sphere.{ext}"
+        tm.export(p)
+        m = load_mesh(p)
+        assert m.n_vertices == len(V), ext  # the STL triangle soup is welded back
+        assert_same_point_set(m.vertices, ref.vertices, 1e-6)
+        assert m.scale == pytest.approx(ref.scale, rel=1e-6) and m.diagnostics["watertight"]
+    assert load_mesh(tmp_path / "sphere.stl").diagnostics["welded_vertices"] == 3 * len(F) - len(V)
+
+
+def test_obj_reader(tmp_path):
+    p = tmp_path / "poly.obj"
+    p.write_text(
+        "# a quad, a pentagon and a triangle, with texture and normal indices\n"
+        "o thing\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0.5 1.5 0 1.0\nvt 0 0\nvn 0 0 1\n"
+        "f 1/1/1 2/1/1 3/1/1 4/1/1\nf 4//1 3//1 5//1\nv 2 2 2\nf -1 -4 -5\nl 1 2\n"
+    )
+    m = load_mesh(p)
+    np.testing.assert_array_equal(
+        m.faces, [[0, 1, 2], [0, 2, 3], [3, 2, 4], [5, 2, 1]]
+    )  # fan (a0, a[j-1], a[j]); -1 is the last vertex read so far
+    assert m.diagnostics["polygons_triangulated"] == 1
+    np.testing.assert_allclose(m.input_vertices[4], [0.5, 1.5, 0.0])
+
+
+def test_weld_clean_and_index_map():
+    # Two triangles of a unit square with split vertices, a collapsed face, a zero-area face,
+    # a repeated face, and a vertex no face uses.
+    V = np.array(
+        [[0, 0, 0], [1, 0, 0], [1, 1, 0], [9, 9, 9], [0, 0, 0], [1, 1, 0], [0, 1, 0], [0.5, 0.5, 0]], float
+    )
+    F = np.array([[0, 1, 2], [4, 5, 6], [0, 4, 1], [0, 7, 2], [1, 2, 0], [6, 4, 5]])
+    m = mesh_from_arrays(V, F)
+    d = m.diagnostics
+    assert d["welded_vertices"] == 2
+    assert d["collapsed_faces_removed"] == 1 and d["zero_area_faces_removed"] == 1
+    assert d["duplicate_faces_removed"] == 2 and d["opposite_face_pairs_removed"] == 0
+    assert d["unreferenced_vertices"] == 2  # (9, 9, 9) and the centre point only used by a removed face
+    np.testing.assert_array_equal(m.input_to_mesh, [0, 1, 2, -1, 0, 2, 3, -1])
+    np.testing.assert_array_equal(m.faces, [[0, 1, 2], [0, 2, 3]])
+    np.testing.assert_allclose(m.to_input_order(m.input_vertices)[[0, 1, 2, 4, 5, 6]], V[[0, 1, 2, 4, 5, 6]])
+    assert np.isnan(m.to_input_order(np.ones(4))[3])
+    assert d["boundary_edges"] == 4 and not d["watertight"]
+    json.dumps(d)
+
+
+def test_opposite_pair_is_a_membrane():
+    """Two unit cubes sharing a face: the doubled inner wall goes, one closed box remains."""
+    Va, Fa = make_box(center=(0.5, 0.5, 0.5))
+    Vb, Fb = Va * [-1.0, 1.0, 1.0] + [2.0, 0.0, 0.0], Fa[:, ::-1]  # A mirrored about x = 1
+    m = mesh_from_arrays(np.concatenate([Va, Vb]), np.concatenate([Fa, Fb + 8]))
+    d = m.diagnostics
+    assert d["welded_vertices"] == 4 and d["opposite_face_pairs_removed"] == 2
+    assert d["watertight"] and d["components"] == 1
+    assert signed_volume(m.input_vertices, m.faces) == pytest.approx(2.0)
+
+
+def test_orientation_repairs():
+    V, F = make_sphere(1.0, 2)
+    inside_out = mesh_from_arrays(V, F[:, ::-1])
+    assert inside_out.diagnostics["components_flipped"] == 1
+    assert signed_volume(inside_out.vertices - 0.5, inside_out.faces) > 0
+    G = F.copy()
+    G[[3, 10]] = G[[3, 10]][:, ::-1]
+    m = mesh_from_arrays(V, G)
+    assert m.diagnostics["inconsistent_edges"] == 6 and m.diagnostics["faces_reoriented"] == 2
+    np.testing.assert_array_equal(np.sort(m.faces, 1), np.sort(F, 1))
+    assert signed_volume(m.vertices - 0.5, m.faces) > 0
+    fine = mesh_from_arrays(V, F)
+    assert fine.diagnostics["faces_reoriented"] == 0 and fine.diagnostics["components_flipped"] == 0
+
+
+def test_open_several_and_overlapping_are_accepted():
+    V, F = make_open_sphere()
+    d = mesh_from_arrays(V, F).diagnostics
+    assert d["boundary_edges"] > 0 and not d["watertight"] and d["closed_components"] == 0
+    d = mesh_from_arrays(*make_two_spheres(1.0, 3.0)).diagnostics
+    assert d["components"] == 2 and d["closed_components"] == 2 and d["overlapping_components"] == 0
+    d = mesh_from_arrays(*make_two_spheres(1.0, 1.1)).diagnostics
+    assert d["components"] == 2 and d["overlapping_components"] == 2
+    Va, Fa = make_sphere(1.0, 2)
+    Vb, Fb = make_sphere(0.3, 1)  # wholly inside the big one
+    d = mesh_from_arrays(np.concatenate([Va, Vb]), np.concatenate([Fa, Fb + len(Va)])).diagnostics
+    assert d["overlapping_components"] == 1 and d["component_faces"] == [len(Fa), len(Fb)]
+    # A non-manifold edge: three triangles sharing one edge.
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1]], float)
+    d = mesh_from_arrays(V, [[0, 1, 2], [1, 0, 3], [0, 1, 4]]).diagnostics
+    assert d["non_manifold_edges"] == 1 and d["components"] == 1
+
+
+def test_normalization_brute_force():
+    rng = np.random.default_rng(0)
+    V = rng.normal(size=(50, 3)) * [3.0, 1.0, 0.5] + [10.0, -4.0, 2.0]
+    F = np.array([[i, (i + 1) % 50, (i + 7) % 50] for i in range(50)])
+    m = mesh_from_arrays(V, F)
+    used = np.unique(F)
+    lo, hi = V[used].min(0), V[used].max(0)
+    assert m.scale == pytest.approx(0.9 / (hi - lo).max())
+    np.testing.assert_allclose(m.offset, 0.5 - 0.5 * (lo + hi) * m.scale)
+    np.testing.assert_allclose(m.to_input(m.to_normalized(V)), V)
+    assert isinstance(m, Mesh) and m.source == "<arrays>"
+    t = m.to_trimesh()
+    np.testing.assert_array_equal(t.vertices, m.vertices)
+    np.testing.assert_array_equal(t.faces, m.faces)
+    np.testing.assert_allclose(m.to_trimesh(input_coordinates=True).vertices, m.input_vertices)
+
+
+def test_file_is_never_modified(tmp_path):
+    V, F = make_sphere(1.0, 1)
+    paths = [write_obj(tmp_path / "s.obj", V, F[:, ::-1])]  # inside out: repaired in memory only
+    trimesh.Trimesh(V, F, process=False).export(tmp_path / "s.glb")
+    paths.append(tmp_path / "s.glb")
+    for p in paths:
+        before = (hashlib.sha256(p.read_bytes()).hexdigest(), p.stat().st_mtime_ns)
+        load_mesh(p)
+        assert (hashlib.sha256(p.read_bytes()).hexdigest(), p.stat().st_mtime_ns) == before
+    Vc, Fc = V.copy(), F.copy()
+    mesh_from_arrays(Vc, Fc[:, ::-1])
+    np.testing.assert_array_equal(Vc, V)
+
+
+# -------------------------------------------------------------------------------------------- errors
+def _bad_files(tmp):
+    V, F = make_sphere(1.0, 1)
+    tm = trimesh.Trimesh(V, F, process=False)
+    (tmp / "dir.obj").mkdir()
+    (tmp / "garbage.obj").write_bytes(b"\x00\x01\x02 this is not a mesh \xff\xfe\n" * 20)
+    (tmp / "empty.obj").write_text("")
+    (tmp / "comments.obj").write_text("# nothing\n\n")
+    (tmp / "nan.obj").write_text("v 0 0 0\nv 1 0 nan\nv 0 1 0\nf 1 2 3\n")
+    (tmp / "same.obj").write_text("v 1 1 1\nv 1 1 1\nv 1 1 1\nf 1 2 3\nf 3 2 1\n")
+    (tmp / "points.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\n")
+    (tmp / "range.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n")
+    (tmp / "letters.obj").write_text("v 0 zero 0\n")
+    (tmp / "mesh.xyz").write_text("0 0 0\n")
+    (tmp / "noext").write_text("v 0 0 0\n")
+    full = tm.export(file_type="ply")
+    (tmp / "truncated.ply").write_bytes(full[: len(full) // 2])
+    ascii_ply = tm.export(file_type="ply", encoding="ascii")
+    (tmp / "truncated_ascii.ply").write_bytes(ascii_ply[: len(ascii_ply) // 2])
+    glb = tm.export(file_type="glb")
+    (tmp / "truncated.glb").write_bytes(glb[: len(glb) // 2])
+    return {
+        "missing.obj": "no such file",
+        "dir.obj": "directory",
+        "mesh.xyz": "unsupported format",
+        "noext": "unsupported format",
+        "garbage.obj": "no vertices",
+        "empty.obj": "empty file",
+        "comments.obj": "no vertices",
+        "nan.obj": "not finite",
+        "same.obj": "zero extent",
+        "points.obj": "no triangles",
+        "range.obj": "out of range",
+        "letters.obj": "bad vertex",
+        "truncated.ply": "cannot read PLY",
+        "truncated_ascii.ply": "cannot read PLY",
+        "truncated.glb": "cannot read GLB",
+    }
+
+
+def test_errors_name_the_file_and_the_problem(tmp_path):
+    for name, problem in _bad_files(tmp_path).items():
+        path = tmp_path / name
+        with pytest.raises(MeshError) as e:
+            load_mesh(path)
+        msg = str(e.value)
+        assert "\n" not in msg, msg
+        assert msg.startswith(str(path)), msg
+        assert problem in msg, (name, msg)
+
+
+def test_array_errors():
+    V, F = make_box()
+    for bad_V, bad_F, problem in [
+        (np.zeros((0, 3)), F, "no vertices"),
+        (V[:, :2], F, "no vertices"),
+        (V, np.zeros((0, 3), int), "no triangles"),
+        (V, F + 8, "out of range"),
+        (V, F - 1, "out of range"),
+        (V, F + 0.5, "integers"),
+        (np.where(np.arange(8)[:, None] == 3, np.inf, V), F, "not finite"),
+        (np.ones((8, 3)), F, "zero extent"),
+        (V, [[0, 1, 2], [2, 1, 0]], "no triangle left"),
+    ]:
+        with pytest.raises(MeshError, match=problem):
+            mesh_from_arrays(bad_V, bad_F, source="thing")
