@@ -1,0 +1,307 @@
+"""Skinned glTF export: the Khronos validator, and the file's own skinning re-evaluated from its accessors."""
+
+import json
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pygltflib as gl
+import pytest
+from scipy.spatial.transform import Rotation
+
+from rigjax import deform
+from rigjax.io.gltf import GltfError, limit_influences, write_rig_glb
+from rigjax.motion import Motion
+
+HERE = Path(__file__).resolve().parent
+# a chain up the y axis (0..5) and a side branch (6) off joint 2
+REST = np.array([[0, 0, 0], [0, 0.4, 0], [0, 0.8, 0], [0, 1.2, 0], [0, 1.6, 0], [0, 2.0, 0], [0.3, 0.8, 0.0]])
+PARENTS = (-1, 0, 1, 2, 3, 4, 2)
+NAMES = ("root", "a", "b", "c", "d", "tip", "side")
+
+
+def _tube(n_rings=21, n_around=12, radius=0.15, length=2.0):
+    y = np.linspace(0.0, length, n_rings)
+    a = np.linspace(0.0, 2 * np.pi, n_around, endpoint=False)
+    ring = np.stack([radius * np.cos(a), np.zeros_like(a), radius * np.sin(a)], 1)
+    v = np.concatenate([ring + [0, yy, 0] for yy in y] + [[[0, 0, 0]], [[0, length, 0]]])
+    f = []
+    for i in range(n_rings - 1):
+        for k in range(n_around):
+            a0, a1 = i * n_around + k, i * n_around + (k + 1) % n_around
+            f += [[a0, a1 + n_around, a1], [a0, a0 + n_around, a1 + n_around]]
+    c0, c1, last = len(v) - 2, len(v) - 1, (n_rings - 1) * n_around
+    for k in range(n_around):
+        f += [[c0, k, (k + 1) % n_around], [c1, last + (k + 1) % n_around, last + k]]
+    return v, np.array(f)
+
+
+def _bone_weights(v, sparse: bool):
+    """Gaussian falloff from each bone's midpoint: 6 bones, all positive, or only the 3 nearest."""
+    mids = np.array([(REST[j] + REST[PARENTS[j]]) / 2 for j in range(1, 7)])
+    d2 = ((v[:, None] - mids[None]) ** 2).sum(-1)
+    w = np.exp(-d2 / 0.1)
+    if sparse:
+        far = np.argsort(d2, axis=1)[:, 3:]
+        np.put_along_axis(w, far, 0.0, axis=1)
+    return w / w.sum(1, keepdims=True)
+
+
+def _motion(T=6, seed=0):
+    rng = np.random.default_rng(seed)
+    rot = Rotation.from_rotvec(rng.normal(scale=0.4, size=(T * 7, 3))).as_matrix().reshape(T, 7, 3, 3)
+    return Motion(NAMES, PARENTS, REST, rot, rng.normal(scale=0.2, size=(T, 3)), 30.0, "test")
+
+
+# --------------------------------------------------------------------------- reading the file back
+
+
+def _load(path):
+    g = gl.GLTF2().load_binary(str(path))
+    return g, g.binary_blob()
+
+
+_DT = {
+    gl.FLOAT: np.float32,
+    gl.UNSIGNED_BYTE: np.uint8,
+    gl.UNSIGNED_SHORT: np.uint16,
+    gl.UNSIGNED_INT: np.uint32,
+}
+_NC = {"SCALAR": 1, "VEC3": 3, "VEC4": 4, "MAT4": 16}
+
+
+def _acc(g, blob, i):
+    a = g.accessors[i]
+    bv = g.bufferViews[a.bufferView]
+    dt = np.dtype(_DT[a.componentType])
+    n = _NC[a.type]
+    start = (bv.byteOffset or 0) + (a.byteOffset or 0)
+    arr = np.frombuffer(blob, dtype=dt, count=a.count * n, offset=start)
+    return arr.reshape(a.count, n) if n > 1 else arr
+
+
+def _trs(node, rotation=None, translation=None):
+    m = np.eye(4)
+    t = translation if translation is not None else (node.translation or [0, 0, 0])
+    q = rotation if rotation is not None else (node.rotation or [0, 0, 0, 1])
+    m[:3, :3] = Rotation.from_quat(q).as_matrix()
+    m[:3, 3] = t
+    assert node.matrix is None and node.scale is None
+    return m
+
+
+def _skin_from_file(path, frame=None):
+    """Posed vertices evaluated from the file alone (glTF skinning), and the file's pieces."""
+    g, blob = _load(path)
+    prim = g.meshes[0].primitives[0]
+    v = _acc(g, blob, prim.attributes.POSITION).astype(np.float64)
+    idx = _acc(g, blob, prim.attributes.JOINTS_0).astype(np.int64)
+    w = _acc(g, blob, prim.attributes.WEIGHTS_0).astype(np.float64)
+    skin = g.skins[0]
+    ibm = _acc(g, blob, skin.inverseBindMatrices).reshape(-1, 4, 4).transpose(0, 2, 1)  # column-major
+    rot, tra = {}, {}
+    if frame is not None:
+        anim = g.animations[0]
+        for ch in anim.channels:
+            out = _acc(g, blob, anim.samplers[ch.sampler].output)[frame]
+            (rot if ch.target.path == "rotation" else tra)[ch.target.node] = out
+    parent = {c: i for i, n in enumerate(g.nodes) for c in (n.children or [])}
+    glob = {}
+
+    def world(i):
+        if i not in glob:
+            local = _trs(g.nodes[i], rot.get(i), tra.get(i))
+            glob[i] = local if i not in parent else world(parent[i]) @ local
+        return glob[i]
+
+    jm = np.stack([world(n) @ ibm[k] for k, n in enumerate(skin.joints)])  # joint matrices
+    mesh_node = next(i for i, n in enumerate(g.nodes) if n.mesh is not None)
+    posed = np.einsum("vk,vkij,vj->vi", w, jm[idx][..., :3, :], np.c_[v, np.ones(len(v))])
+    return posed, dict(g=g, blob=blob, v=v, idx=idx, w=w, ibm=ibm, world=world, mesh_node=mesh_node, jm=jm)
+
+
+def test_file_structure_accessors_and_bind_pose(tmp_path):
+    v, f = _tube()
+    bw = _bone_weights(v, sparse=False)
+    p = write_rig_glb(tmp_path / "rig.glb", v, f, REST, PARENTS, NAMES, bw)
+    posed, d = _skin_from_file(p)
+    g = d["g"]
+    prim = g.meshes[0].primitives[0]
+    assert g.accessors[prim.attributes.POSITION].count == len(v)
+    assert g.accessors[prim.indices].count == 3 * len(f)
+    np.testing.assert_array_equal(_acc(g, d["blob"], prim.indices).reshape(-1, 3), f)
+    nrm = _acc(g, d["blob"], prim.attributes.NORMAL)
+    np.testing.assert_allclose(np.linalg.norm(nrm, axis=1), 1.0, atol=1e-6)
+    # the mesh node is untransformed and not inside the joint hierarchy; the skeleton root is a joint
+    mesh = g.nodes[d["mesh_node"]]
+    assert mesh.translation is None and mesh.rotation is None and mesh.matrix is None and mesh.skin == 0
+    skin = g.skins[0]
+    assert skin.skeleton in skin.joints and [g.nodes[n].name for n in skin.joints] == list(NAMES)
+    # weights: sum to 1, at most four, equal to the brute-force top-4 of the joint weights
+    w, idx = d["w"], d["idx"]
+    np.testing.assert_allclose(w.sum(1), 1.0, atol=1e-6)
+    assert w.shape[1] == 4 and np.all(w >= 0)
+    jw = np.zeros((len(v), 7))
+    for b in range(6):
+        jw[:, PARENTS[b + 1]] += bw[:, b]  # bone b moves with joint parents[b+1]
+    for i in range(0, len(v), 7):
+        best = np.argsort(-jw[i])[:4]
+        expect = dict(zip(best, jw[i, best] / jw[i, best].sum()))
+        got = {}
+        for j, x in zip(idx[i], w[i]):
+            if x > 0:
+                got[j] = got.get(j, 0.0) + x
+        assert set(got) == {j for j, x in expect.items() if x > 0}
+        for j in got:
+            assert got[j] == pytest.approx(expect[j], abs=1e-6)
+    # bind pose: IBM x joint world matrix is the identity, so the rest mesh comes back
+    for k, n in enumerate(skin.joints):
+        np.testing.assert_allclose(d["ibm"][k] @ d["world"](n), np.eye(4), atol=1e-6)
+    np.testing.assert_allclose(posed, v, atol=1e-5)
+
+
+def test_animation_reproduces_deform_lbs(tmp_path):
+    v, f = _tube()
+    bw = _bone_weights(v, sparse=True)  # <= 3 bones per vertex, so no truncation
+    m = _motion()
+    p = write_rig_glb(tmp_path / "anim.glb", v, f, REST, PARENTS, NAMES, bw, animation=m)
+    g, blob = _load(p)
+    anim = g.animations[0]
+    times = _acc(g, blob, anim.samplers[0].input)
+    np.testing.assert_allclose(times, m.times, atol=1e-6)
+    assert {s.interpolation for s in anim.samplers} == {"LINEAR"}
+    tr, _ = deform.pose_bones(m.rotations, REST, PARENTS, m.root_translation)
+    expect = np.asarray(deform.lbs(v, bw, tr))
+    for t in range(m.n_frames):
+        posed, _ = _skin_from_file(p, frame=t)
+        np.testing.assert_allclose(posed, expect[t], atol=2e-5)
+
+
+def test_tuple_animation_and_quaternion_signs(tmp_path):
+    v, f = _tube()
+    m = _motion(T=4, seed=1)
+    q = m.quaternions()
+    q[1::2] *= -1  # the writer must make consecutive keys sign-continuous
+    p = write_rig_glb(
+        tmp_path / "t.glb",
+        v,
+        f,
+        REST,
+        PARENTS,
+        NAMES,
+        _bone_weights(v, True),
+        (m.times, q, m.root_translation),
+    )
+    g, blob = _load(p)
+    for s in g.animations[0].samplers[:7]:
+        out = _acc(g, blob, s.output).astype(np.float64)
+        assert np.all(np.sum(out[1:] * out[:-1], axis=1) > 0)
+    np.testing.assert_allclose(
+        _acc(g, blob, g.animations[0].samplers[7].output), REST[0] + m.root_translation, atol=1e-6
+    )
+
+
+def test_limit_influences_brute_force():
+    rng = np.random.default_rng(3)
+    w = rng.random((50, 9)) * (rng.random((50, 9)) < 0.6)
+    w[0] = 0.0  # a vertex without weights goes to its fallback joint
+    idx, top = limit_influences(w, 4, fallback=np.full(50, 5))
+    assert top.dtype == np.float32
+    assert np.all(np.abs(top.sum(1, dtype=np.float32) - 1) <= 2 * np.finfo(np.float32).eps)
+    assert idx[0, 0] == 5 and top[0, 0] == 1.0
+    for i in range(1, 50):
+        keep = np.argsort(-w[i], kind="stable")[:4]
+        keep = keep[w[i, keep] > 0]
+        np.testing.assert_allclose(top[i, : len(keep)], w[i, keep] / w[i, keep].sum(), atol=1e-6)
+        np.testing.assert_array_equal(idx[i, : len(keep)], keep)
+        assert np.all(top[i, len(keep) :] == 0) and np.all(idx[i, len(keep) :] == 0)
+
+
+def test_inconsistent_inputs_raise(tmp_path):
+    v, f = _tube()
+    bw = _bone_weights(v, True)
+    with pytest.raises(GltfError, match="weights must be"):
+        write_rig_glb(tmp_path / "x.glb", v, f, REST, PARENTS, NAMES, bw[:, :4])
+    with pytest.raises(GltfError, match="face indices"):
+        write_rig_glb(tmp_path / "x.glb", v, f + len(v), REST, PARENTS, NAMES, bw)
+    with pytest.raises(GltfError, match="parents"):
+        write_rig_glb(tmp_path / "x.glb", v, f, REST, (-1, 0, 1, 2, 3, 4, 6), NAMES, bw)
+    m = _motion(T=3)
+    with pytest.raises(GltfError, match="strictly increasing"):
+        write_rig_glb(
+            tmp_path / "x.glb",
+            v,
+            f,
+            REST,
+            PARENTS,
+            NAMES,
+            bw,
+            (np.zeros(3), m.quaternions(), m.root_translation),
+        )
+
+
+# --------------------------------------------------------------------------- the Khronos validator
+
+
+@pytest.fixture(scope="module")
+def validator():
+    """(node, module dir) with ``gltf-validator`` installed under ~/.cache (once), or skip."""
+    node, npm = shutil.which("node"), shutil.which("npm")
+    if not node or not npm:
+        pytest.skip("the Khronos glTF validator needs node and npm, which are not installed")
+    cache = Path(
+        os.environ.get("RIGJAX_GLTF_VALIDATOR_DIR", Path.home() / ".cache" / "rigjax-gltf-validator")
+    )
+    if not (cache / "node_modules" / "gltf-validator").is_dir():
+        cache.mkdir(parents=True, exist_ok=True)
+        try:
+            r = subprocess.run(
+                [npm, "install", "--no-audit", "--no-fund", "--prefix", str(cache), "gltf-validator"],
+                capture_output=True, text=True, timeout=300,
+            )  # fmt: skip
+        except subprocess.TimeoutExpired:
+            pytest.skip("npm install gltf-validator timed out (offline?)")
+        if r.returncode != 0:
+            pytest.skip(f"npm install gltf-validator failed (offline?): {r.stderr.strip()[-300:]}")
+    return node, cache
+
+
+def _validate(validator, path):
+    node, cache = validator
+    r = subprocess.run(
+        [node, str(HERE / "gltf_validate.mjs"), str(cache), str(path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout)
+
+
+def _errors(report):
+    return [m for m in report["issues"]["messages"] if m["severity"] == 0]
+
+
+def test_khronos_validator_reports_no_errors(tmp_path, validator):
+    v, f = _tube()
+    bw = _bone_weights(v, sparse=False)
+    for name, anim in (("static.glb", None), ("animated.glb", _motion())):
+        p = write_rig_glb(tmp_path / name, v, f, REST, PARENTS, NAMES, bw, animation=anim)
+        report = _validate(validator, p)
+        assert report["issues"]["numErrors"] == 0, _errors(report)
+        assert report["issues"]["numWarnings"] == 0, report["issues"]["messages"]
+        info = report["info"]
+        assert info["animationCount"] == (0 if anim is None else 1) and info["hasSkins"] is True
+
+
+def test_khronos_validator_catches_a_broken_file(tmp_path, validator):
+    v, f = _tube()
+    p = write_rig_glb(tmp_path / "ok.glb", v, f, REST, PARENTS, NAMES, _bone_weights(v, True))
+    g, _ = _load(p)
+    g.accessors[g.meshes[0].primitives[0].attributes.POSITION].max = [9.0, 9.0, 9.0]
+    g.save_binary(str(tmp_path / "broken.glb"))
+    report = _validate(validator, tmp_path / "broken.glb")
+    assert report["issues"]["numErrors"] > 0
+    assert any(m["code"] == "ACCESSOR_MAX_MISMATCH" for m in _errors(report))
