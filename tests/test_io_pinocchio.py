@@ -51,9 +51,19 @@ def test_attachment_lines_match_reference_text(tmp_path):
 
 def test_cpp_ostream_formatting():
     # What `std::cout << double` prints by default (6 significant digits, %g rules).
-    cases = {0.0: "0", 0.97: "0.97", 0.0002: "0.0002", 1.0: "1", -0.0531414: "-0.0531414",
-             0.730573: "0.730573", 1.5142: "1.5142", 1234567.0: "1.23457e+06", 1e-5: "1e-05",
-             -1.82626123: "-1.82626", 100.0: "100"}
+    cases = {
+        0.0: "0",
+        0.97: "0.97",
+        0.0002: "0.0002",
+        1.0: "1",
+        -0.0531414: "-0.0531414",
+        0.730573: "0.730573",
+        1.5142: "1.5142",
+        1234567.0: "1.23457e+06",
+        1e-5: "1e-05",
+        -1.82626123: "-1.82626",
+        100.0: "100",
+    }
     for x, s in cases.items():
         assert format_number(x) == s
 

@@ -1,0 +1,408 @@
+"""Bone-heat skinning as the released Pinocchio code does it (``attachment.cpp``; notes §1.10).
+
+Bone b is the segment from joint b+1 to its parent. Per vertex, the nearest bones (within a
+relative tie of ``tie_factor``) that the vertex can *see* (line of sight through the volume and
+a 60° normal cone) get heat ``H_i = k / (1e-8 + dmin)^2``. Then
+
+    (-L + diag(H S)) w_b = H S [b is a visible nearest bone]
+
+with ``L`` the unhalved cotangent Laplacian (cot = a.b / (1e-6 + |a x b|)) and ``S_i`` twice the
+1-ring area. One sparse LU factorization serves all bones (one multi-RHS solve). Weights are
+clipped to <= 1, values <= 1e-8 dropped, and each vertex normalised to sum 1.
+
+Everything is in normalized units; the signed distance is negative inside.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Protocol
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from scipy.sparse.csgraph import connected_components
+
+from ._config import stage_params
+from .errors import SkinningError
+
+__all__ = [
+    "IglSignedDistance",
+    "bone_heat",
+    "bone_heat_arrays",
+    "bone_segments",
+    "cotangent_weights",
+    "heat_system",
+    "line_of_sight",
+    "segment_distances",
+    "skin_params",
+]
+
+#: Used when a key is missing from ``[skin]`` of configs/stages.toml (Pinocchio's values).
+_DEFAULTS: dict[str, Any] = {
+    "heat_weight": 1.0,
+    "visibility_tolerance": 0.002,
+    "visibility_steps": 100,
+    "cone_dot": 0.5,
+    "tie_factor": 1.00001,
+    "min_weight": 1e-8,
+    "max_weight": 1.0,
+    "cot_epsilon": 1e-6,
+    "distance_epsilon": 1e-8,
+    "area_epsilon": 1e-10,
+    "sign_type": "fast_winding_number",
+    "lipschitz_skip": True,
+}
+
+
+class ScalarField(Protocol):
+    """Anything with a numpy ``value(P (N, 3)) -> (N,)`` signed distance (negative inside)."""
+
+    def value(self, P: np.ndarray) -> np.ndarray: ...
+
+
+class IglSignedDistance:
+    """Signed distance to a triangle mesh by libigl (negative inside), trees built once.
+
+    The distance is exact (``igl.AABB``). ``sign_type`` picks the inside test:
+    ``"fast_winding_number"`` (default; a cached ``igl.FastWindingNumberBVH``, robust on open or
+    self-intersecting meshes, its winding-number error ~4e-3 matters only on the surface, where the
+    sign does not), ``"winding_number"`` (exact, ~7x slower) or ``"pseudonormal"`` (exact on
+    closed manifold meshes only).
+    """
+
+    SIGN_TYPES = ("fast_winding_number", "winding_number", "pseudonormal")
+
+    def __init__(self, V: np.ndarray, F: np.ndarray, sign_type: str = "fast_winding_number"):
+        import igl
+
+        if sign_type not in self.SIGN_TYPES:
+            raise SkinningError(f"unknown sign_type {sign_type!r} (use one of {', '.join(self.SIGN_TYPES)})")
+        self.sign_type = sign_type
+        self._V = np.ascontiguousarray(V, dtype=np.float64)
+        self._F = np.ascontiguousarray(F, dtype=np.int64)
+        self._tree = igl.AABB()
+        self._tree.init(self._V, self._F)
+        if sign_type == "fast_winding_number":
+            self._fwn = igl.FastWindingNumberBVH()
+            self._fwn.init(self._V, self._F, 2)
+        self.evaluations = 0
+
+    def value(self, P: np.ndarray) -> np.ndarray:
+        """(N, 3) points -> (N,) signed distances."""
+        import igl
+
+        P = np.ascontiguousarray(P, dtype=np.float64).reshape(-1, 3)
+        self.evaluations += len(P)
+        if len(P) == 0:
+            return np.zeros(0)
+        if self.sign_type == "pseudonormal":
+            t = igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_PSEUDONORMAL
+            return np.asarray(igl.signed_distance(P, self._V, self._F, sign_type=t)[0], dtype=np.float64)
+        d = np.sqrt(np.asarray(self._tree.squared_distance(self._V, self._F, P)[0], dtype=np.float64))
+        if self.sign_type == "fast_winding_number":
+            w = np.asarray(self._fwn.winding_number(P))
+        else:
+            w = np.asarray(igl.winding_number(self._V, self._F, P))
+        return np.where(w > 0.5, -d, d)
+
+
+def skin_params(params: dict[str, Any] | None = None) -> dict[str, Any]:
+    """``[skin]`` of configs/stages.toml over the built-in defaults, updated by ``params``.
+
+    ``params`` may be flat (``{"heat_weight": 2.0}``) or nested (``{"skin": {...}}``).
+    """
+    p = dict(_DEFAULTS)
+    p.update(stage_params("skin"))
+    if params:
+        nested = params.get("skin")
+        p.update(nested if isinstance(nested, dict) else params)
+    return p
+
+
+def bone_segments(joints: np.ndarray, parents) -> tuple[np.ndarray, np.ndarray]:
+    """Bone b = (joint b+1, its parent): ``(heads (B, 3), tails (B, 3))``; validates the tree."""
+    J = np.asarray(joints, dtype=np.float64)
+    P = np.asarray(parents).astype(np.int64).reshape(-1)
+    if J.ndim != 2 or J.shape[1] != 3 or len(J) != len(P) or len(J) < 2:
+        raise SkinningError(f"joints must be (J >= 2, 3) with J parents, got {J.shape} and {P.shape}")
+    if not np.all(np.isfinite(J)):
+        raise SkinningError("joint positions are not finite")
+    child = np.arange(1, len(P))
+    bad = (P[1:] < 0) | (P[1:] >= len(P)) | (P[1:] == child)
+    if bad.any():
+        b = int(np.flatnonzero(bad)[0]) + 1
+        raise SkinningError(f"joint {b} has invalid parent {int(P[b])} (must be another joint)")
+    return J[1:], J[P[1:]]
+
+
+def segment_distances(X: np.ndarray, heads: np.ndarray, tails: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distance from points to segments: ``(d (N, B), closest points (N, B, 3))``."""
+    X = np.asarray(X, dtype=np.float64)
+    AC = tails - heads  # (B, 3)
+    L2 = np.einsum("bk,bk->b", AC, AC)
+    rel = X[:, None, :] - heads[None]
+    t = np.einsum("nbk,bk->nb", rel, AC) / np.where(L2 > 0, L2, 1.0)
+    t = np.clip(t, 0.0, 1.0)
+    proj = heads[None] + t[..., None] * AC[None]
+    return np.linalg.norm(X[:, None, :] - proj, axis=-1), proj
+
+
+def _face_geometry(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(S (V,) twice the 1-ring area, n (V, 3) normalized sum of unit face normals)``."""
+    cr = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    dbl = np.linalg.norm(cr, axis=1)
+    S = np.bincount(F.ravel(), np.repeat(dbl, 3), minlength=len(V))
+    nf = cr / np.where(dbl > 0, dbl, 1.0)[:, None]
+    n = np.stack([np.bincount(F.ravel(), np.repeat(nf[:, k], 3), minlength=len(V)) for k in range(3)], 1)
+    ln = np.linalg.norm(n, axis=1)
+    return S, n / np.where(ln > 0, ln, 1.0)[:, None]
+
+
+def cotangent_weights(V: np.ndarray, F: np.ndarray, eps: float = 1e-6) -> sp.csr_matrix:
+    """Symmetric (V, V) edge weights ``W_ij = cot a + cot b`` (not halved), cot = a.b / (eps + |a x b|).
+
+    Why not ``igl.cotmatrix``: libigl returns ``(cot a + cot b) / 2`` with exact cotangents. The
+    original regularises each cotangent by ``1e-6`` in the denominator ``|a x b|`` (twice the
+    triangle area), and in normalized units a 13k-vertex mesh has ``|a x b| ~ 1e-5``, so that
+    regularisation shifts the weights by several percent; rescaling libigl by 2 cannot reproduce
+    it. With ``eps = 0`` this equals ``-2 * offdiag(igl.cotmatrix)`` (checked in the tests).
+    """
+    rows, cols, vals = [], [], []
+    for c in range(3):
+        o, i, j = F[:, c], F[:, (c + 1) % 3], F[:, (c + 2) % 3]
+        a, b = V[i] - V[o], V[j] - V[o]
+        cot = np.einsum("nk,nk->n", a, b) / (eps + np.linalg.norm(np.cross(a, b), axis=1))
+        rows += [i, j]
+        cols += [j, i]
+        vals += [cot, cot]
+    n = len(V)
+    return sp.coo_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n)
+    ).tocsr()
+
+
+def heat_system(V: np.ndarray, F: np.ndarray, HS: np.ndarray, cot_eps: float = 1e-6) -> sp.csc_matrix:
+    """The heat matrix ``A = -L + diag(HS)``: ``A_ii = sum_j W_ij + HS_i``, ``A_ij = -W_ij`` (csc).
+
+    ``HS`` (V,) is ``H_i * (area_eps + S_i)``, the heat times twice the 1-ring area.
+    """
+    W = cotangent_weights(V, F, cot_eps)
+    d = np.asarray(W.sum(axis=1)).ravel() + HS
+    return (sp.diags(d) - W).tocsc()
+
+
+def line_of_sight(
+    field: ScalarField,
+    starts: np.ndarray,
+    ends: np.ndarray,
+    tolerance: float = 0.002,
+    steps: int = 100,
+    lipschitz_skip: bool = False,
+) -> tuple[np.ndarray, int]:
+    """Pinocchio's ``canSee`` for a batch of segments: ``(visible (N,) bool, field calls)``.
+
+    Sample k = 1, 2, ... is ``start + k (end - start) / steps``; ``left`` starts at the segment
+    length and drops by length/steps per sample; the walk goes on while ``left >= 0`` (100 or 101
+    samples, as the float rounding of ``left`` falls).
+    It fails where the field exceeds ``tolerance`` (outside) and succeeds early where
+    ``field(sample) + field(end) + left <= tolerance``. All walks advance together.
+
+    ``lipschitz_skip=False``: every sample is evaluated, a block of 1, 2, 4, ... samples per walk
+    per field call. ``True`` (only for an exact, 1-Lipschitz distance): from a sample with value
+    ``s``, the next ``floor((tolerance - s) / step)`` samples cannot exceed ``tolerance`` and are
+    skipped. The early-success rule is a Lipschitz certificate that no later sample exceeds the
+    tolerance, so for an exact distance both modes give the same answer (checked in the tests).
+    """
+    starts = np.asarray(starts, dtype=np.float64).reshape(-1, 3)
+    ends = np.asarray(ends, dtype=np.float64).reshape(-1, 3)
+    N = len(starts)
+    visible = np.ones(N, bool)
+    if N == 0:
+        return visible, 0
+    diff = (ends - starts) / steps
+    length = np.linalg.norm(ends - starts, axis=1)
+    inc = length / steps
+    # ``left`` as the original accumulates it (length, then -= step, sequentially in float64), for
+    # k = 1 .. steps + 1; whether sample steps + 1 (one step past the end) is taken depends on its
+    # rounding, so it is reproduced rather than computed as length - (k - 1) * step.
+    left_tab = np.cumsum(np.concatenate([length[:, None], np.repeat(-inc[:, None], steps, 1)], 1), axis=1)
+    n_samples = np.where(left_tab[:, -1] >= 0, steps + 1, steps)
+    at_end = np.asarray(field.value(ends), dtype=np.float64)
+    calls = 1
+    k = np.ones(N, np.int64)  # next sample index of each walk
+    active = np.arange(N)
+    block = 1
+    while active.size:
+        ks = k[active, None] + np.arange(block)[None]  # (n, block)
+        valid = ks <= n_samples[active, None]  # i.e. left >= 0
+        left = np.take_along_axis(left_tab[active], np.minimum(ks, steps + 1) - 1, axis=1)
+        cur = starts[active, None] + ks[..., None] * diff[active, None]
+        s = np.asarray(field.value(cur.reshape(-1, 3)), dtype=np.float64).reshape(ks.shape)
+        calls += 1
+        fail = valid & ~(s <= tolerance)  # a NaN counts as outside
+        done = valid & (fail | (s + at_end[active, None] + left <= tolerance))
+        hit = done.any(axis=1)
+        first = done.argmax(axis=1)
+        rows = np.arange(len(active))
+        visible[active[hit & fail[rows, first]]] = False
+        if lipschitz_skip:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                m = np.floor((tolerance - s[:, 0]) / inc[active] * (1.0 - 1e-9))
+            m = np.clip(np.nan_to_num(m, nan=0.0, posinf=steps + 1), 0, steps + 1)
+            k[active] += 1 + m.astype(np.int64)
+        else:
+            k[active] += block
+            block = min(2 * block, steps + 1)
+        active = active[~hit & (k[active] <= n_samples[active])]
+    return visible, calls
+
+
+def bone_heat(
+    mesh, joints: np.ndarray, parents, *, field: ScalarField | None = None, params: dict | None = None
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """Bone-heat weights of a :class:`~rigjax.mesh.Mesh`.
+
+    Parameters
+    ----------
+    mesh : Mesh, vertices (V, 3) normalized, faces (F, 3).
+    joints : (J, 3) float, joint positions in normalized units.
+    parents : (J,) int, parent of each joint (-1 for the root).
+    field : optional object with numpy ``value(P (N, 3)) -> (N,)`` signed distance (negative
+        inside), e.g. :class:`rigjax.field.DistanceField`; default: exact libigl distance.
+    params : optional overrides of ``[skin]`` (flat or ``{"skin": {...}}``).
+
+    Returns
+    -------
+    weights : (V, J-1) float64, >= 0, rows sum to 1; column b is bone (joint b+1, parent).
+    report : dict, seconds per phase and counts (see :func:`bone_heat_arrays`).
+    """
+    return bone_heat_arrays(mesh.vertices, mesh.faces, joints, parents, field=field, params=params)
+
+
+def bone_heat_arrays(
+    V: np.ndarray,
+    F: np.ndarray,
+    joints: np.ndarray,
+    parents,
+    *,
+    field: ScalarField | None = None,
+    params: dict | None = None,
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """Bone-heat weights for raw arrays ``V (V, 3)`` normalized, ``F (F, 3)`` int.
+
+    See :func:`bone_heat`. ``report`` holds ``seconds`` (distance, visibility, assembly, factor,
+    solve, post) and counts: ``vertices``, ``bones``, ``walks`` (line-of-sight tests),
+    ``cone_rejected``, ``field_calls``, ``no_visible_bone`` (vertices none of whose nearest bones is
+    visible, so H = 0), ``fallback_components`` / ``fallback_vertices`` (connected pieces with no
+    heat anywhere; they take heat from their nearest bones regardless of visibility), and
+    ``zero_rows`` (vertices whose weights all fell below ``min_weight``; they get their nearest bone).
+    """
+    p = skin_params(params)
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F).astype(np.int64)
+    if V.ndim != 2 or V.shape[1] != 3 or len(V) == 0 or not np.all(np.isfinite(V)):
+        raise SkinningError(f"vertices must be a finite (V, 3) array, got shape {V.shape}")
+    if F.ndim != 2 or F.shape[1] != 3 or len(F) == 0 or F.min() < 0 or F.max() >= len(V):
+        raise SkinningError(f"faces must be (F, 3) indices into {len(V)} vertices")
+    heads, tails = bone_segments(joints, parents)
+    n, B = len(V), len(heads)
+    sec: dict[str, float] = {}
+    t0 = time.perf_counter()
+
+    # Nearest bones (ties within tie_factor share the heat).
+    d, proj = segment_distances(V, heads, tails)
+    dmin = d.min(axis=1)
+    tied = d <= p["tie_factor"] * dmin[:, None]
+    S, normals = _face_geometry(V, F)
+    sec["distance"] = time.perf_counter() - t0
+
+    # Visibility of each tied bone: the normal cone first (cheap), then the line of sight.
+    # Only tied bones are tested: the original also tests bones within 1.0001 dmin, but only the
+    # tied ones (1.00001) receive heat, so the extra tests cannot change the weights.
+    t = time.perf_counter()
+    vi, bi = np.nonzero(tied)
+    off = V[vi] - proj[vi, bi]
+    ln = np.linalg.norm(off, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cone = np.einsum("nk,nk->n", off / ln[:, None], normals[vi]) > p["cone_dot"]
+    exact = field is None
+    if exact:
+        field = IglSignedDistance(V, F, p["sign_type"])
+    sight, calls = line_of_sight(
+        field,
+        V[vi[cone]],
+        proj[vi[cone], bi[cone]],
+        p["visibility_tolerance"],
+        int(p["visibility_steps"]),
+        lipschitz_skip=bool(p["lipschitz_skip"]) and exact,
+    )
+    vis = np.zeros(len(vi), bool)
+    vis[np.flatnonzero(cone)[sight]] = True
+    visible = np.zeros((n, B), bool)
+    visible[vi[vis], bi[vis]] = True
+    sec["visibility"] = time.perf_counter() - t
+
+    # Heat and right-hand sides.
+    t = time.perf_counter()
+    k_vis = visible.sum(axis=1)
+    inv_d2 = p["heat_weight"] / (p["distance_epsilon"] + dmin) ** 2
+    H = k_vis * inv_d2
+    hot = visible
+    # Connected pieces with no heat anywhere would make A singular: heat their nearest bones.
+    adj = sp.coo_matrix((np.ones(3 * len(F)), (F.ravel(), np.roll(F, 1, axis=1).ravel())), shape=(n, n))
+    n_comp, comp = connected_components(adj, directed=False)
+    comp_heat = np.bincount(comp, H, minlength=n_comp)
+    cold = comp_heat[comp] <= 0
+    if cold.any():
+        hot = visible.copy()
+        hot[cold] = tied[cold]
+        H = np.where(cold, tied.sum(axis=1) * inv_d2, H)
+    HS = H * (p["area_epsilon"] + S)
+    A = heat_system(V, F, HS, p["cot_epsilon"])
+    rhs = np.where(hot, HS[:, None], 0.0)
+    sec["assembly"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    try:
+        # A is symmetric (positive definite once every piece has heat): a minimum-degree ordering
+        # of A + A^T with diagonal pivots (SuperLU's symmetric mode) is a Cholesky in effect and
+        # ~100x faster than SuperLU's default partial pivoting here (0.04 s vs 3.6 s, 13k vertices).
+        lu = spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    except RuntimeError as e:
+        raise SkinningError(f"bone-heat system could not be factored ({e})") from None
+    sec["factor"] = time.perf_counter() - t
+    t = time.perf_counter()
+    w = lu.solve(rhs)
+    sec["solve"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    w = np.where(np.isfinite(w), w, 0.0)
+    w = np.minimum(w, p["max_weight"])
+    w = np.where(w > p["min_weight"], w, 0.0)
+    tot = w.sum(axis=1)
+    zero = tot <= 0
+    if zero.any():
+        w[zero] = 0.0
+        w[zero, d[zero].argmin(axis=1)] = 1.0
+        tot = w.sum(axis=1)
+    w = w / tot[:, None]
+    sec["post"] = time.perf_counter() - t
+    sec["total"] = time.perf_counter() - t0
+
+    report: dict[str, Any] = {
+        "seconds": sec,
+        "vertices": int(n),
+        "bones": int(B),
+        "walks": int(cone.sum()),
+        "cone_rejected": int((~cone).sum()),
+        "field_calls": int(calls),
+        "no_visible_bone": int((k_vis == 0).sum()),
+        "components": int(len(np.unique(comp))),
+        "fallback_components": int(len(np.unique(comp[cold]))),
+        "fallback_vertices": int(cold.sum()),
+        "zero_rows": int(zero.sum()),
+    }
+    if isinstance(field, IglSignedDistance):
+        report["field_evaluations"] = int(field.evaluations)
+    return w, report

@@ -1,0 +1,362 @@
+"""Bone heat: against the original's attachment.out, analytic cases, fallbacks, the walk, the matrix."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from conftest import require_shared
+
+from rigjax.errors import SkinningError
+from rigjax.skin import (
+    IglSignedDistance,
+    bone_heat,
+    bone_heat_arrays,
+    bone_segments,
+    cotangent_weights,
+    heat_system,
+    line_of_sight,
+    segment_distances,
+    skin_params,
+)
+
+FAST = ["test", "cheb", "Model1", "Model5"]
+SLOW = ["Model2", "Model3", "Model4", "Model6", "Model7", "Model8"]
+
+
+def _mesh_path(name):
+    folder = "pinocchio_demo" if name in ("test", "cheb") else "cosmic_blobs"
+    return require_shared("corpus", folder, f"{name}.obj")
+
+
+def _check_valid(W, n, B):
+    assert W.shape == (n, B) and W.dtype == np.float64
+    assert np.all(np.isfinite(W)) and (W >= 0).all() and (W <= 1).all()
+    np.testing.assert_allclose(W.sum(axis=1), 1.0, atol=1e-12)
+
+
+def _against_reference(name):
+    from rigjax.io.pinocchio import read_attachment_out, read_skeleton_out
+    from rigjax.mesh import load_mesh
+
+    ref = require_shared("reference", "pinocchio")
+    mesh = load_mesh(_mesh_path(name))
+    joints, parents = read_skeleton_out(ref / f"{name}_skeleton.out")
+    W_ref = read_attachment_out(ref / f"{name}_attachment.out", n_bones=len(joints) - 1)
+    # attachment.out is in post-load vertex order: same count, nothing welded or reordered ...
+    assert len(W_ref) == mesh.n_vertices and mesh.diagnostics["welded_vertices"] == 0
+    jn = mesh.to_normalized(joints)
+    # ... and the order lines up: the reference's dominant bone is mostly the nearest bone, which a
+    # permutation of the vertices would destroy (independent of our solver).
+    heads, tails = bone_segments(jn, parents)
+    d, _ = segment_distances(mesh.vertices, heads, tails)
+    assert (W_ref.argmax(1) == d.argmin(1)).mean() > 0.7
+    W, report = bone_heat(mesh, jn, parents)
+    _check_valid(W, mesh.n_vertices, len(joints) - 1)
+    l1 = np.abs(W - W_ref).sum(axis=1)
+    same = (W.argmax(1) == W_ref.argmax(1)).mean()
+    print(f"{name}: mean L1 {l1.mean():.4f}, dominant {same:.4f}, {report['seconds']['total']:.2f} s")
+    assert l1.mean() <= 0.05
+    assert same >= 0.95
+    assert report["fallback_components"] == 0 and report["zero_rows"] == 0
+
+
+@pytest.mark.parametrize("name", FAST)
+def test_matches_pinocchio_attachment(name):
+    _against_reference(name)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", SLOW)
+def test_matches_pinocchio_attachment_slow(name):
+    _against_reference(name)
+
+
+# --- analytic cases -----------------------------------------------------------------------------
+
+
+def _capsule(center=(0.5, 0.5, 0.5), half=0.3, radius=0.06, n_theta=24, n_cyl=40, n_cap=8):
+    """Closed capsule along x (cylinder x in center +- half), rings every ~0.015, none at the centre."""
+    import trimesh
+
+    a_left = np.linspace(np.pi, np.pi / 2, n_cap + 1)[1:]
+    a_right = np.linspace(np.pi / 2, 0, n_cap + 1)[1:-1]
+    xs = np.concatenate(
+        [
+            -half + radius * np.cos(a_left),
+            np.linspace(-half, half, n_cyl)[1:],
+            half + radius * np.cos(a_right),
+        ]
+    )
+    rho = np.concatenate([radius * np.sin(a_left), np.full(n_cyl - 1, radius), radius * np.sin(a_right)])
+    th = np.linspace(0, 2 * np.pi, n_theta, endpoint=False)
+    rings = np.stack(
+        [np.repeat(xs, n_theta), np.outer(rho, np.cos(th)).ravel(), np.outer(rho, np.sin(th)).ravel()], 1
+    )
+    V = np.vstack([[-half - radius, 0, 0], rings, [half + radius, 0, 0]])
+    n, m = len(xs), n_theta
+    idx = 1 + np.arange(n * m).reshape(n, m)
+    nxt = np.roll(idx, -1, axis=1)
+    F = [np.stack([np.zeros(m, int), nxt[0], idx[0]], 1)]
+    F.append(np.stack([idx[:-1], nxt[:-1], nxt[1:]], -1).reshape(-1, 3))
+    F.append(np.stack([idx[:-1], nxt[1:], idx[1:]], -1).reshape(-1, 3))
+    F.append(np.stack([np.full(m, len(V) - 1), idx[-1], nxt[-1]], 1))
+    F = np.vstack(F).astype(np.int64)
+    t = trimesh.Trimesh(V, F, process=False)
+    if t.volume < 0:
+        F = F[:, ::-1]
+    return V + np.asarray(center), F
+
+
+def _two_bones(center=(0.5, 0.5, 0.5), half=0.3):
+    c = np.asarray(center)
+    J = np.array([c - [half, 0, 0], c, c + [half, 0, 0]])
+    return J, np.array([-1, 0, 1])
+
+
+def test_two_bone_capsule_is_exact_away_from_the_joint():
+    V, F = _capsule()
+    J, P = _two_bones()
+    W, rep = bone_heat_arrays(V, F, J, P)
+    _check_valid(W, len(V), 2)
+    x = V[:, 0] - 0.5
+    # Bone 0 is joint 1 -> joint 0 (x < 0.5), bone 1 is joint 2 -> joint 1 (x > 0.5).
+    middle0, middle1 = np.abs(x + 0.15) < 0.016, np.abs(x - 0.15) < 0.016
+    assert middle0.sum() >= 48 and middle1.sum() >= 48
+    assert W[middle0, 0].min() > 0.985 and W[middle1, 1].min() > 0.985
+    assert W[x < -0.3, 0].min() > 0.9995 and W[x > 0.3, 1].min() > 0.9995
+    # Along the cylinder the system is the 1D equation -w'' + 3 H (w - [x < 0]) = 0 with H = 1/r^2
+    # (unhalved cot sum ~ 2 * cell area * Laplacian, S = 6 cell areas), whose solution is
+    # w0 = 1 - exp(x / lam) / 2 for x < 0, exp(-x / lam) / 2 for x > 0, lam = r / sqrt(3).
+    lam = 0.06 / np.sqrt(3)
+    cyl = np.abs(x) <= 0.25
+    w_1d = np.where(x < 0, 1 - 0.5 * np.exp(x / lam), 0.5 * np.exp(-x / lam))
+    assert np.abs(W[cyl, 0] - w_1d[cyl]).max() < 0.015
+    # The blend is monotone along the capsule and symmetric under x -> -x.
+    order = np.argsort(x)
+    assert np.all(np.diff(W[order, 0]) <= 1e-6 + 1e-3 * (np.abs(np.diff(x[order])) < 1e-9))
+    mirror = np.array([np.argmin(np.linalg.norm(V - [1 - v[0], v[1], v[2]], axis=1)) for v in V])
+    assert np.linalg.norm(V[mirror] - V * [-1, 1, 1] - [1, 0, 0], axis=1).max() < 1e-9
+    np.testing.assert_allclose(W[:, 0], W[mirror, 1], atol=1e-6)
+    # At the joint the two bones share the vertex about equally.
+    mid = np.abs(x) < 0.02
+    assert mid.any() and np.all(np.abs(W[mid, 0] - 0.5) < 0.25)
+    assert rep["no_visible_bone"] == 0 and rep["fallback_components"] == 0
+
+
+def test_single_bone_gets_everything():
+    V, F = _capsule()
+    W, _ = bone_heat_arrays(V, F, np.array([[0.3, 0.5, 0.5], [0.7, 0.5, 0.5]]), [-1, 0])
+    np.testing.assert_array_equal(W, np.ones((len(V), 1)))
+
+
+def test_heat_weight_changes_the_blend():
+    V, F = _capsule()
+    J, P = _two_bones()
+    W1, _ = bone_heat_arrays(V, F, J, P)
+    W3, _ = bone_heat_arrays(V, F, J, P, params={"heat_weight": 3.0})
+    x = V[:, 0] - 0.5
+    band = (np.abs(x) > 0.02) & (np.abs(x) < 0.1)
+    # More heat, sharper transition: the dominant bone's weight grows near the joint.
+    assert (W3[band].max(1) - W1[band].max(1)).min() > -1e-9
+    assert (W3[band].max(1) - W1[band].max(1)).mean() > 1e-3
+
+
+def test_disconnected_pieces_never_nan_and_sum_to_one():
+    """A capsule, a separate closed sphere far from the bones and a floating triangle outside."""
+    import trimesh
+
+    V0, F0 = _capsule()
+    s = trimesh.creation.icosphere(2, radius=0.05)
+    V1 = np.asarray(s.vertices) + [0.5, 0.8, 0.5]  # beside the capsule, not touching it
+    tri = np.array([[0.2, 0.2, 0.2], [0.25, 0.2, 0.2], [0.2, 0.25, 0.2]])
+    lonely = np.array([[0.9, 0.9, 0.9]])  # referenced by no face
+    V = np.vstack([V0, V1, tri, lonely])
+    F = np.vstack([F0, np.asarray(s.faces) + len(V0), np.array([[0, 1, 2]]) + len(V0) + len(V1)])
+    J, P = _two_bones()
+    W, rep = bone_heat_arrays(V, F, J, P)
+    _check_valid(W, len(V), 2)
+    # The sphere and the triangle see no bone (the walk leaves the volume), nor the lonely vertex.
+    assert rep["fallback_components"] == 3 and rep["fallback_vertices"] == len(V1) + 4
+    # The capsule is unchanged by the extra pieces.
+    W0, _ = bone_heat_arrays(V0, F0, J, P)
+    np.testing.assert_allclose(W[: len(V0)], W0, atol=1e-9)
+    # The pieces take their nearest bones: the sphere straddles x = 0.5, the triangle is at x ~ 0.2,
+    # the lonely vertex nearest bone 1.
+    n1 = slice(len(V0), len(V0) + len(V1))
+    assert W[n1][V1[:, 0] < 0.48, 0].min() > 0.5 and W[n1][V1[:, 0] > 0.52, 1].min() > 0.5
+    np.testing.assert_allclose(W[len(V0) + len(V1) :], [[1, 0], [1, 0], [1, 0], [0, 1]])
+
+
+def test_zero_rows_fall_back_to_nearest_bone():
+    V, F = _capsule()
+    J, P = _two_bones()
+    W, rep = bone_heat_arrays(V, F, J, P, params={"min_weight": 2.0})  # drops every weight
+    _check_valid(W, len(V), 2)
+    assert rep["zero_rows"] == len(V)
+    d, _ = segment_distances(V, *bone_segments(J, P))
+    np.testing.assert_array_equal(W.argmax(1), d.argmin(1))
+
+
+def test_bad_inputs_raise_skinning_error():
+    V, F = _capsule()
+    J, P = _two_bones()
+    with pytest.raises(SkinningError, match="parent"):
+        bone_heat_arrays(V, F, J, [-1, 0, 2])
+    with pytest.raises(SkinningError):
+        bone_heat_arrays(V, F, J[:2], P)
+    with pytest.raises(SkinningError):
+        bone_heat_arrays(V, F + len(V), J, P)
+    with pytest.raises(SkinningError):
+        bone_heat_arrays(V * np.nan, F, J, P)
+    with pytest.raises(SkinningError, match="sign_type"):
+        bone_heat_arrays(V, F, J, P, params={"sign_type": "parity"})
+
+
+# --- pieces -------------------------------------------------------------------------------------
+
+
+class _Torus:
+    """Exact signed distance of a torus around the z axis (major R, minor r), negative inside."""
+
+    def __init__(self, R=0.3, r=0.1):
+        self.R, self.r, self.calls = R, r, 0
+
+    def value(self, P):
+        self.calls += 1
+        P = np.asarray(P)
+        q = np.hypot(np.hypot(P[:, 0], P[:, 1]) - self.R, P[:, 2])
+        return q - self.r
+
+
+def test_line_of_sight_analytic_torus():
+    T = _Torus()
+    # Inside the tube along a short chord: visible. Across the hole (outside by up to 0.2): not.
+    starts = np.array([[0.3, 0.0, 0.09], [0.3, 0.0, 0.0], [0.3, 0.0, 0.0], [0.39, 0.0, 0.0]])
+    ends = np.array([[0.3, 0.0, -0.09], [-0.3, 0.0, 0.0], [0.3, 0.5, 0.0], [0.5, 0.0, 0.0]])
+    for skip in (False, True):
+        vis, _ = line_of_sight(T, starts, ends, 0.002, 100, lipschitz_skip=skip)
+        assert vis.tolist() == [True, False, False, False]
+    # A chord between two tube-centre points at angles +-phi leaves the tube by 0.3 (1 - cos phi) - 0.1
+    # at its middle: visible when that is below the tolerance, not above it.
+    for out, expect in ((0.001, True), (0.003, False)):
+        phi = np.arccos(1 - (0.1 + out) / 0.3)
+        a, b = 0.3 * np.array([[np.cos(phi), np.sin(phi), 0.0], [np.cos(phi), -np.sin(phi), 0.0]])
+        for skip in (False, True):
+            vis, _ = line_of_sight(T, a[None], b[None], 0.002, 100, lipschitz_skip=skip)
+            assert vis.tolist() == [expect], (out, skip)
+
+
+def test_lipschitz_skip_equals_the_full_walk():
+    """For an exact distance, skipping provably-safe samples never changes the answer."""
+    T = _Torus()
+    rng = np.random.default_rng(1)
+    ang = rng.uniform(0, 2 * np.pi, (4000, 2))
+    rad = rng.uniform(0.0, 0.12, (4000, 2))
+    pts = np.stack(
+        [
+            (0.3 + rad * np.cos(ang)) * np.cos(ang[:, ::-1]),
+            (0.3 + rad * np.cos(ang)) * np.sin(ang[:, ::-1]),
+            rad * np.sin(ang),
+        ],
+        -1,
+    )
+    a, b = pts[:, 0], pts[:, 1]
+    full, calls_full = line_of_sight(T, a, b)
+    fast, _ = line_of_sight(T, a, b, lipschitz_skip=True)
+    assert 0.05 < full.mean() < 0.95
+    np.testing.assert_array_equal(full, fast)
+    # Brute force: the original walk, one segment at a time, every sample in order.
+    for i in range(0, 4000, 97):
+        inc = np.linalg.norm(b[i] - a[i]) / 100
+        at_end = T.value(b[i][None])[0]
+        ok, left, k = True, np.linalg.norm(b[i] - a[i]), 1
+        while left >= 0:
+            s = T.value((a[i] + k * (b[i] - a[i]) / 100)[None])[0]
+            if s > 0.002:
+                ok = False
+                break
+            if s + at_end + left <= 0.002:
+                break
+            left -= inc
+            k += 1
+        assert full[i] == ok
+    assert calls_full <= 10  # blocks of 1, 2, 4, ... samples
+
+
+def test_igl_signed_distance_sign_types_agree():
+    V, F = _capsule()
+    rng = np.random.default_rng(2)
+    P = rng.uniform(0.1, 0.9, (500, 3)) * [1, 0.3, 0.3] + [0, 0.35, 0.35]
+    # Exact distance to the capsule's axis segment minus the radius (polygonal error ~ 1e-3).
+    d, _ = segment_distances(P, np.array([[0.2, 0.5, 0.5]]), np.array([[0.8, 0.5, 0.5]]))
+    exact = d[:, 0] - 0.06
+    vals = {t: IglSignedDistance(V, F, t).value(P) for t in IglSignedDistance.SIGN_TYPES}
+    for t, v in vals.items():
+        assert np.abs(v - exact).max() < 2e-3, t
+    np.testing.assert_allclose(vals["fast_winding_number"], vals["winding_number"], atol=1e-12)
+
+
+def test_user_field_gives_the_same_weights():
+    """A field object with only ``.value`` (as rigjax.field.DistanceField offers) is used as given."""
+    V, F = _capsule()
+    J, P = _two_bones()
+
+    class Wrapped:
+        def __init__(self):
+            self.inner, self.n = IglSignedDistance(V, F), 0
+
+        def value(self, X):
+            self.n += len(X)
+            return self.inner.value(X)
+
+    f = Wrapped()
+    W_user, rep = bone_heat_arrays(V, F, J, P, field=f)
+    W_def, _ = bone_heat_arrays(V, F, J, P)
+    assert f.n > 0 and "field_evaluations" not in rep
+    np.testing.assert_allclose(W_user, W_def, atol=1e-12)
+
+
+def test_project_distance_field_if_available():
+    field_mod = pytest.importorskip("rigjax.field")
+    from rigjax.mesh import mesh_from_arrays
+
+    V, F = _capsule()
+    mesh = mesh_from_arrays(V, F)
+    J = mesh.to_normalized(_two_bones()[0])
+    try:
+        df = field_mod.build_distance_field(mesh, 0.003, 8)
+    except Exception as e:  # another helper's module may still be in progress
+        pytest.skip(f"build_distance_field not usable yet ({type(e).__name__})")
+    W, _ = bone_heat(mesh, J, [-1, 0, 1], field=df)
+    W0, _ = bone_heat(mesh, J, [-1, 0, 1])
+    _check_valid(W, mesh.n_vertices, 2)
+    assert np.abs(W - W0).sum(1).mean() < 0.02
+
+
+def test_cotangent_weights_are_twice_libigl_without_regularisation():
+    import igl
+
+    V, F = _capsule()
+    L = igl.cotmatrix(V, F)  # negative semidefinite: diagonal < 0
+    off = L - sp.diags(L.diagonal())  # +(cot a + cot b) / 2
+    W0 = cotangent_weights(V, F, eps=0.0)
+    assert abs(W0 - 2 * off).max() < 1e-9 * abs(W0).max()
+    np.testing.assert_allclose(np.asarray(W0.sum(1)).ravel(), -2 * L.diagonal(), rtol=1e-9, atol=1e-9)
+    # The 1e-6 regularisation is the original's: it shrinks each cot by |axb| / (1e-6 + |axb|).
+    W6 = cotangent_weights(V, F, eps=1e-6)
+    assert (W6 - W0).nnz > 0 and abs(W6).max() < abs(W0).max()
+
+
+def test_heat_system_structure():
+    V, F = _capsule()
+    rng = np.random.default_rng(3)
+    HS = rng.uniform(0, 1, len(V))
+    A = heat_system(V, F, HS)
+    assert abs(A - A.T).max() < 1e-12
+    # Rows: A_ii - HS_i = sum_j W_ij, i.e. A @ 1 = HS (the Laplacian annihilates constants).
+    np.testing.assert_allclose(A @ np.ones(len(V)), HS, atol=1e-9)
+
+
+def test_params_flat_and_nested():
+    assert skin_params()["visibility_tolerance"] == 0.002
+    assert skin_params({"cone_dot": 0.1})["cone_dot"] == 0.1
+    assert skin_params({"skin": {"cone_dot": 0.2}})["cone_dot"] == 0.2
