@@ -55,6 +55,7 @@ class Mesh:
     input_to_mesh: np.ndarray
     source: str = "<arrays>"
     diagnostics: dict[str, Any] = field(default_factory=dict)
+    _input_dropped: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
 
     @property
     def n_vertices(self) -> int:
@@ -77,18 +78,29 @@ class Mesh:
         """(V, 3) the mesh vertices in input coordinates."""
         return self.to_input(self.vertices)
 
-    def to_input_order(self, values: np.ndarray, fill: float = np.nan) -> np.ndarray:
+    def to_input_order(self, values: np.ndarray, fill: float | str = np.nan) -> np.ndarray:
         """Per-vertex values (V, ...) -> (V_in, ...) in the input's vertex order.
 
-        Input vertices that were dropped (unreferenced) get ``fill``; welded duplicates share a value.
+        Welded duplicates share a value. Input vertices no face uses (dropped) get ``fill``: a
+        number, or ``"nearest"`` for the value of the nearest kept vertex.
         """
         values = np.asarray(values)
         if len(values) != self.n_vertices:
             raise ValueError(f"expected {self.n_vertices} per-vertex values, got {len(values)}")
+        index = self.input_to_mesh
+        dropped = index < 0
+        if isinstance(fill, str):
+            if fill != "nearest":
+                raise ValueError(f"fill must be a number or 'nearest', got {fill!r}")
+            if dropped.any():
+                from scipy.spatial import cKDTree
+
+                index = index.copy()
+                index[dropped] = cKDTree(self.input_vertices).query(self._input_dropped)[1]
+            return values[index]
         dtype = np.result_type(values.dtype, np.asarray(fill).dtype)
-        out = np.full((len(self.input_to_mesh),) + values.shape[1:], fill, dtype=dtype)
-        used = self.input_to_mesh >= 0
-        out[used] = values[self.input_to_mesh[used]]
+        out = np.full((len(index),) + values.shape[1:], fill, dtype=dtype)
+        out[~dropped] = values[index[~dropped]]
         return out
 
     def to_trimesh(self, input_coordinates: bool = False):
@@ -492,11 +504,14 @@ def _orient(V: np.ndarray, F: np.ndarray, diag: dict[str, Any]) -> np.ndarray:
     return F
 
 
-def _overlaps(V: np.ndarray, F: np.ndarray, label: np.ndarray, n_comp: int, max_faces: int) -> int | None:
-    """Number of components with a vertex inside another part (winding number > 0.5), or None (skipped)."""
+def _overlaps(V: np.ndarray, F: np.ndarray, label: np.ndarray, n_comp: int, limits: tuple[int, int]):
+    """Number of components with a vertex inside another part (winding number > 0.5).
+
+    None when skipped (more faces or components than ``limits``).
+    """
     if n_comp < 2:
         return 0
-    if len(F) > max_faces:
+    if len(F) > limits[0] or n_comp > limits[1]:
         return None
     import igl
 
@@ -598,11 +613,12 @@ def mesh_from_arrays(
     offset = 0.5 - 0.5 * (lo + hi) * scale
     Vn = Vc * scale + offset
     # 6. Topology.
-    diag.update(_topology(Vn, Fc, int(p.get("overlap_check_max_faces", 200000))))
-    return Mesh(Vn, Fc, float(scale), offset, input_to_mesh, source, diag)
+    limits = (int(p.get("overlap_check_max_faces", 200000)), int(p.get("overlap_check_max_components", 1000)))
+    diag.update(_topology(Vn, Fc, limits))
+    return Mesh(Vn, Fc, float(scale), offset, input_to_mesh, source, diag, V[input_to_mesh < 0])
 
 
-def _topology(V: np.ndarray, F: np.ndarray, overlap_max_faces: int) -> dict[str, Any]:
+def _topology(V: np.ndarray, F: np.ndarray, overlap_limits: tuple[int, int]) -> dict[str, Any]:
     """Connected components, boundary and non-manifold edges, overlapping parts."""
     n_comp, label = _components(F, len(V))
     _, _, inv, counts = _edges(F)
@@ -619,5 +635,5 @@ def _topology(V: np.ndarray, F: np.ndarray, overlap_max_faces: int) -> dict[str,
         "boundary_edges": int((counts == 1).sum()),
         "non_manifold_edges": int((counts > 2).sum()),
         "watertight": bool((counts == 2).all()),
-        "overlapping_components": _overlaps(V, F, label, n_comp, overlap_max_faces),
+        "overlapping_components": _overlaps(V, F, label, n_comp, overlap_limits),
     }

@@ -180,6 +180,10 @@ def test_weld_clean_and_index_map():
     np.testing.assert_array_equal(m.faces, [[0, 1, 2], [0, 2, 3]])
     np.testing.assert_allclose(m.to_input_order(m.input_vertices)[[0, 1, 2, 4, 5, 6]], V[[0, 1, 2, 4, 5, 6]])
     assert np.isnan(m.to_input_order(np.ones(4))[3])
+    # "nearest": (9, 9, 9) takes vertex 2 = (1, 1, 0)'s value, the centre point one of its corners.
+    near = m.to_input_order(np.arange(4.0), fill="nearest")
+    assert near[3] == 2.0 and near[7] in (0.0, 1.0, 2.0, 3.0)
+    np.testing.assert_array_equal(near[[0, 1, 2, 4, 5, 6]], [0, 1, 2, 0, 2, 3])
     assert d["boundary_edges"] == 4 and not d["watertight"]
     json.dumps(d)
 
@@ -325,3 +329,74 @@ def test_array_errors():
     ]:
         with pytest.raises(MeshError, match=problem):
             mesh_from_arrays(bad_V, bad_F, source="thing")
+
+
+def _write_skinned_glb(path, V, F, nodes, ibm):
+    """A minimal GLB: meshes 0 (skinned, skin 0) and 1 share one box; ``ibm`` (J, 4, 4)."""
+    import struct
+
+    blobs = [
+        V.astype("<f4").tobytes(),
+        F.astype("<u4").tobytes(),
+        ibm.transpose(0, 2, 1).astype("<f4").tobytes(),
+    ]
+    offsets = np.cumsum([0] + [len(b) for b in blobs])
+    doc = {
+        "asset": {"version": "2.0"},
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": nodes,
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 1}]}] * 2,
+        "skins": [{"joints": [1, 2], "inverseBindMatrices": 2}],
+        "buffers": [{"byteLength": int(offsets[-1])}],
+        "bufferViews": [
+            {"buffer": 0, "byteOffset": int(offsets[i]), "byteLength": len(b)} for i, b in enumerate(blobs)
+        ],
+        "accessors": [
+            {"bufferView": 0, "componentType": 5126, "count": len(V), "type": "VEC3",
+             "min": V.min(0).tolist(), "max": V.max(0).tolist()},
+            {"bufferView": 1, "componentType": 5125, "count": F.size, "type": "SCALAR"},
+            {"bufferView": 2, "componentType": 5126, "count": len(ibm), "type": "MAT4"},
+        ],
+    }  # fmt: skip
+    js = json.dumps(doc).encode()
+    js += b" " * (-len(js) % 4)
+    bin_ = b"".join(blobs)
+    bin_ += b"\0" * (-len(bin_) % 4)
+    body = struct.pack("<II", len(js), 0x4E4F534A) + js + struct.pack("<II", len(bin_), 0x004E4942) + bin_
+    path.write_bytes(struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body)
+    return path
+
+
+def test_skinned_gltf_is_placed_in_bind_pose(tmp_path):
+    """A skinned mesh ignores its node transform; a rigid part rides its joint into the bind pose."""
+    V, F = make_box((1.0, 1.0, 1.0))
+    K = np.diag([2.0, 2.0, 2.0, 1.0])
+    K[:3, 3] = [0.0, 0.0, 5.0]  # bind space -> world
+    T = trimesh.transformations.translation_matrix
+    W0 = T([1.0, 0.0, 0.0])  # joint 0: rest pose == bind pose
+    W1_rest = W0 @ T([0.0, 2.0, 0.0]) @ trimesh.transformations.rotation_matrix(np.pi / 2, [0, 0, 1])
+    W1_bind = T([1.0, 2.0, 0.0])  # joint 1 was bound unrotated
+    ibm = np.array([np.linalg.inv(W0) @ K, np.linalg.inv(W1_bind) @ K])
+    nodes = [
+        {"name": "root", "children": [1, 3]},
+        {"name": "j0", "translation": [1.0, 0.0, 0.0], "children": [2]},
+        {
+            "name": "j1",
+            "translation": [0.0, 2.0, 0.0],
+            "rotation": [0.0, 0.0, 2**-0.5, 2**-0.5],
+            "children": [4],
+        },
+        {"name": "skinned", "mesh": 0, "skin": 0, "translation": [100.0, 100.0, 100.0]},
+        {"name": "rigid", "mesh": 1, "translation": [0.0, 0.5, 0.0]},
+    ]
+    path = _write_skinned_glb(tmp_path / "skinned.glb", V, F, nodes, ibm)
+    m = load_mesh(path)
+    expected = np.concatenate([V * 2.0 + [0.0, 0.0, 5.0], V + [1.0, 2.5, 0.0]])
+    assert_same_point_set(m.input_vertices, expected, 1e-6)
+    assert m.diagnostics["geometries_placed_by_skin"] == 2 and m.diagnostics["components"] == 2
+    # trimesh alone (node transforms: the rest pose, the skinned node's own transform) differs.
+    plain = trimesh.load(path, process=False).to_geometry()
+    rigid_rest = (V + [0.0, 0.5, 0.0]) @ W1_rest[:3, :3].T + W1_rest[:3, 3]
+    assert cKDTree(plain.vertices).query(rigid_rest)[0].max() < 1e-6
+    assert cKDTree(expected).query(plain.vertices)[0].max() > 1.0
