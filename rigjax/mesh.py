@@ -564,10 +564,14 @@ def mesh_from_arrays(
     p.update(params or {})
     V = np.array(vertices, dtype=np.float64)
     F = np.asarray(faces)
-    if V.ndim != 2 or V.shape[1] != 3 or len(V) == 0:
-        raise MeshError(f"{source}: no vertices (expected an (n, 3) array, got shape {V.shape})")
-    if F.ndim != 2 or F.shape[1] != 3 or len(F) == 0:
-        raise MeshError(f"{source}: no triangles (expected an (m, 3) array, got shape {F.shape})")
+    if V.size == 0:
+        raise MeshError(f"{source}: no vertices")
+    if V.ndim != 2 or V.shape[1] != 3:
+        raise MeshError(f"{source}: vertices must be an (n, 3) array, got shape {V.shape}")
+    if F.size == 0:
+        raise MeshError(f"{source}: no triangles")
+    if F.ndim != 2 or F.shape[1] != 3:
+        raise MeshError(f"{source}: faces must be an (m, 3) array of triangles, got shape {F.shape}")
     if not np.issubdtype(F.dtype, np.integer):
         if not np.all(np.isfinite(F)) or np.any(F != np.round(F)):
             raise MeshError(f"{source}: face indices must be integers")

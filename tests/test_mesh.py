@@ -318,7 +318,8 @@ def test_array_errors():
     V, F = make_box()
     for bad_V, bad_F, problem in [
         (np.zeros((0, 3)), F, "no vertices"),
-        (V[:, :2], F, "no vertices"),
+        (V[:, :2], F, r"\(n, 3\) array"),
+        (V, F[:, :2], r"\(m, 3\) array"),
         (V, np.zeros((0, 3), int), "no triangles"),
         (V, F + 8, "out of range"),
         (V, F - 1, "out of range"),
