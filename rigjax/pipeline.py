@@ -67,8 +67,10 @@ class Rig:
 
     @property
     def input_weights(self) -> np.ndarray:
-        """(V_in, J-1) weights in the input file's vertex order."""
-        return self.weights[self.mesh.input_to_mesh]
+        """(V_used, J-1) weights in the input file's vertex order, for the input vertices that a
+        face uses (the rows of Pinocchio's ``attachment.out``, which drops unreferenced ones)."""
+        index = self.mesh.input_to_mesh
+        return self.weights[index[index >= 0]]
 
     def deform(self, pose, *, root_translation=None, method: str = "lbs") -> np.ndarray:
         """Pose the mesh: ``pose`` is per-joint local rotations (..., J, 3) axis-angle or
