@@ -1,0 +1,73 @@
+"""Off-screen previews: GIF/PNG output with the right frames and visible content."""
+
+import numpy as np
+from PIL import Image, ImageSequence
+
+from rigjax import deform, preview
+
+
+def _tube(n_rings=21, n_around=16, radius=0.15, length=2.0):
+    y = np.linspace(0.0, length, n_rings)
+    a = np.linspace(0.0, 2 * np.pi, n_around, endpoint=False)
+    ring = np.stack([radius * np.cos(a), np.zeros_like(a), radius * np.sin(a)], 1)
+    v = np.concatenate([ring + [0, yy, 0] for yy in y])
+    f = []
+    for i in range(n_rings - 1):
+        for k in range(n_around):
+            a0, a1 = i * n_around + k, i * n_around + (k + 1) % n_around
+            f += [[a0, a1 + n_around, a1], [a0, a0 + n_around, a1 + n_around]]
+    return v, np.array(f)
+
+
+REST = np.array([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 2.0, 0.0]])
+PARENTS = (-1, 0, 1)
+
+
+def _bending(T=5):
+    v, f = _tube()
+    s = np.clip(v[:, 1] - 0.5, 0.0, 1.0)
+    w = np.stack([1 - s, s], 1)
+    rot = np.zeros((T, 3, 3))
+    rot[:, 1, 2] = np.linspace(0.0, 1.5, T)  # bend joint 1 about z
+    tr, pos = deform.pose_bones(rot, REST, PARENTS)
+    return np.asarray(deform.lbs(v, w, tr)), f, np.asarray(pos), w
+
+
+def test_gif_has_every_frame_and_visible_content(tmp_path):
+    verts, f, pos, _ = _bending(T=5)
+    frames = preview.render_frames(verts, f, pos, PARENTS, size=(160, 120))
+    assert len(frames) == 5 and frames[0].shape == (120, 160, 3) and frames[0].dtype == np.uint8
+    for fr in frames:
+        ink = np.any(fr < 200, axis=-1).mean()
+        assert 0.02 < ink < 0.9, ink  # something drawn, not everything
+        red = (fr[..., 0] > 150) & (fr[..., 1] < 80) & (fr[..., 2] < 100)
+        assert red.sum() > 10  # the bones
+    assert all(np.abs(frames[i].astype(int) - frames[i + 1]).sum() > 0 for i in range(4))  # it moves
+    p = preview.save_gif(tmp_path / "bend.gif", frames, fps=10)
+    with Image.open(p) as im:
+        assert im.n_frames == 5
+        assert im.info["duration"] == 100
+        assert all(fr.size == (160, 120) for fr in ImageSequence.Iterator(im))
+    q = preview.save_png(tmp_path / "f.png", frames[2])
+    np.testing.assert_array_equal(np.asarray(Image.open(q).convert("RGB")), frames[2])
+
+
+def test_weights_image_shows_each_dominant_bone(tmp_path):
+    v, f = _tube()
+    w = np.zeros((len(v), 2))
+    w[v[:, 1] < 1.0, 0] = 1.0
+    w[v[:, 1] >= 1.0, 1] = 1.0
+    img = preview.weights_image(v, f, w, REST, PARENTS, size=(200, 200)).astype(float)
+    pal = preview.bone_colors(2)
+    unit = img / np.maximum(np.linalg.norm(img, axis=-1, keepdims=True), 1e-9)
+    for c in pal:
+        match = unit @ (c / np.linalg.norm(c)) > 0.9995
+        assert match.sum() > 200, c
+    blend = preview.weights_image(v, f, np.full((len(v), 2), 0.5), mode="blend", size=(100, 100))
+    assert blend.shape == (100, 100, 3)
+
+
+def test_face_subsampling_and_a_static_mesh():
+    v, f = _tube()
+    frames = preview.render_frames(v, f, max_faces=50, size=(80, 80))
+    assert len(frames) == 1 and np.any(frames[0] < 200)
