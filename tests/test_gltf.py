@@ -305,3 +305,32 @@ def test_khronos_validator_catches_a_broken_file(tmp_path, validator):
     report = _validate(validator, tmp_path / "broken.glb")
     assert report["issues"]["numErrors"] > 0
     assert any(m["code"] == "ACCESSOR_MAX_MISMATCH" for m in _errors(report))
+
+
+def test_retargeted_demo_walk_exports_a_valid_animated_rig(tmp_path, validator):
+    from conftest import require_shared
+
+    from rigjax import motion
+    from rigjax.skeleton import load_skeleton
+
+    m = motion.load_motion(require_shared("corpus", "motion", "walk.txt")).slice(0, 600)
+    human = load_skeleton("human")
+    rest = human.scaled_positions
+    # a capsule-ish stick figure: rings of vertices around each bone, rigidly weighted to it
+    v, f, w = [], [], []
+    for b in range(len(rest) - 1):
+        a, c = rest[human.parents[b + 1]], rest[b + 1]
+        tv, tf = _tube(n_rings=4, n_around=6, radius=0.02, length=1.0)
+        d = c - a
+        R = motion.rotation_between([0, 1, 0], d if np.linalg.norm(d) > 0 else [0, 1, 0])
+        tv = (tv * [1, max(np.linalg.norm(d), 1e-3), 1]) @ R.T + a
+        f.append(tf + sum(len(x) for x in v))
+        v.append(tv)
+        w.append(np.eye(len(rest) - 1)[np.full(len(tv), b)])
+    v, f, w = np.concatenate(v), np.concatenate(f), np.concatenate(w)
+    p = write_rig_glb(tmp_path / "walk.glb", v, f, rest, human.parents, human.names, w, animation=m)
+    report = _validate(validator, p)
+    assert report["issues"]["numErrors"] == 0, _errors(report)
+    g, blob = _load(p)
+    times = _acc(g, blob, g.animations[0].samplers[0].input)
+    assert len(times) == 600 and times[-1] == pytest.approx(599 / 120, rel=1e-6)
