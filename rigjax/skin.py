@@ -199,6 +199,7 @@ def line_of_sight(
     tolerance: float = 0.002,
     steps: int = 100,
     lipschitz_skip: bool = False,
+    start_values: np.ndarray | None = None,
 ) -> tuple[np.ndarray, int]:
     """Pinocchio's ``canSee`` for a batch of segments: ``(visible (N,) bool, field calls)``.
 
@@ -211,8 +212,10 @@ def line_of_sight(
     ``lipschitz_skip=False``: every sample is evaluated, a block of 1, 2, 4, ... samples per walk
     per field call. ``True`` (only for an exact, 1-Lipschitz distance): from a sample with value
     ``s``, the next ``floor((tolerance - s) / step)`` samples cannot exceed ``tolerance`` and are
-    skipped. The early-success rule is a Lipschitz certificate that no later sample exceeds the
-    tolerance, so for an exact distance both modes give the same answer (checked in the tests).
+    skipped; likewise the samples within ``(tolerance - field(end)) / step`` of the end, and, with
+    ``start_values`` (the field at the starts, 0 for mesh vertices), those near the start. The
+    early-success rule is itself a Lipschitz certificate that no later sample exceeds the tolerance,
+    so for an exact distance both modes give the same answer (checked in the tests).
     """
     starts = np.asarray(starts, dtype=np.float64).reshape(-1, 3)
     ends = np.asarray(ends, dtype=np.float64).reshape(-1, 3)
@@ -231,7 +234,20 @@ def line_of_sight(
     at_end = np.asarray(field.value(ends), dtype=np.float64)
     calls = 1
     k = np.ones(N, np.int64)  # next sample index of each walk
-    active = np.arange(N)
+    stop = n_samples + 1  # a walk is done (visible) once k reaches this
+    if lipschitz_skip:
+
+        def safe_run(value):  # how many samples after one with this value cannot fail
+            with np.errstate(divide="ignore", invalid="ignore"):
+                m = np.floor((tolerance - value) / inc * (1.0 - 1e-9))
+            return np.clip(np.nan_to_num(m, nan=-1.0, posinf=steps + 1), -1, steps + 1).astype(np.int64)
+
+        if start_values is not None:
+            k = np.maximum(1, 1 + safe_run(np.asarray(start_values, dtype=np.float64).reshape(N)))
+        m_end = safe_run(at_end)  # samples steps - m_end .. steps (+1 if m_end >= 1) are safe
+        end_ok = (m_end >= 1) | ((m_end == 0) & (n_samples == steps))
+        stop = np.where(end_ok, np.minimum(stop, steps - m_end), stop)
+    active = np.flatnonzero(k < stop)
     block = 1
     while active.size:
         ks = k[active, None] + np.arange(block)[None]  # (n, block)
@@ -254,7 +270,7 @@ def line_of_sight(
         else:
             k[active] += block
             block = min(2 * block, steps + 1)
-        active = active[~hit & (k[active] <= n_samples[active])]
+        active = active[~hit & (k[active] < stop[active])]
     return visible, calls
 
 
@@ -336,6 +352,7 @@ def bone_heat_arrays(
         p["visibility_tolerance"],
         int(p["visibility_steps"]),
         lipschitz_skip=bool(p["lipschitz_skip"]) and exact,
+        start_values=np.zeros(int(cone.sum())),  # the walks start at mesh vertices: distance 0
     )
     vis = np.zeros(len(vi), bool)
     vis[np.flatnonzero(cone)[sight]] = True

@@ -264,6 +264,19 @@ def test_lipschitz_skip_equals_the_full_walk():
     fast, _ = line_of_sight(T, a, b, lipschitz_skip=True)
     assert 0.05 < full.mean() < 0.95
     np.testing.assert_array_equal(full, fast)
+    # Starts on the surface (value 0, like mesh vertices), given as start_values.
+    c = np.stack(
+        [
+            (0.3 + 0.1 * np.cos(ang[:, 0])) * np.cos(ang[:, 1]),
+            (0.3 + 0.1 * np.cos(ang[:, 0])) * np.sin(ang[:, 1]),
+            0.1 * np.sin(ang[:, 0]),
+        ],
+        -1,
+    )
+    full_c, _ = line_of_sight(T, c, b)
+    fast_c, _ = line_of_sight(T, c, b, lipschitz_skip=True, start_values=np.zeros(len(c)))
+    assert 0.05 < full_c.mean() < 0.95
+    np.testing.assert_array_equal(full_c, fast_c)
     # Brute force: the original walk, one segment at a time, every sample in order.
     for i in range(0, 4000, 97):
         inc = np.linalg.norm(b[i] - a[i]) / 100
@@ -360,3 +373,46 @@ def test_params_flat_and_nested():
     assert skin_params()["visibility_tolerance"] == 0.002
     assert skin_params({"cone_dot": 0.1})["cone_dot"] == 0.1
     assert skin_params({"skin": {"cone_dot": 0.2}})["cone_dot"] == 0.2
+
+
+def test_skipping_changes_nothing_on_a_real_mesh():
+    from rigjax.io.pinocchio import read_skeleton_out
+    from rigjax.mesh import load_mesh
+
+    mesh = load_mesh(_mesh_path("test"))
+    joints, parents = read_skeleton_out(require_shared("reference", "pinocchio", "test_skeleton.out"))
+    jn = mesh.to_normalized(joints)
+    W_skip, rep_skip = bone_heat(mesh, jn, parents)
+    W_full, rep_full = bone_heat(mesh, jn, parents, params={"lipschitz_skip": False})
+    assert rep_skip["field_evaluations"] < 0.5 * rep_full["field_evaluations"]
+    np.testing.assert_array_equal(W_skip, W_full)
+
+
+def _against_reference_octree(name, max_l1):
+    """With the project's octree distance field (as the original uses its own), nearly exact."""
+    field_mod = pytest.importorskip("rigjax.field")
+    from rigjax.io.pinocchio import read_attachment_out, read_skeleton_out, round_weight
+    from rigjax.mesh import load_mesh
+
+    ref = require_shared("reference", "pinocchio")
+    mesh = load_mesh(_mesh_path(name))
+    joints, parents = read_skeleton_out(ref / f"{name}_skeleton.out")
+    W_ref = read_attachment_out(ref / f"{name}_attachment.out")
+    W, rep = bone_heat(mesh, mesh.to_normalized(joints), parents, field=field_mod.build_distance_field(mesh))
+    _check_valid(W, mesh.n_vertices, len(joints) - 1)
+    l1 = np.abs(W - W_ref).sum(axis=1)
+    print(f"{name} (octree): mean L1 {l1.mean():.5f}, max {l1.max():.4f}")
+    assert l1.mean() <= max_l1
+    assert (W.argmax(1) == W_ref.argmax(1)).mean() >= 0.999
+    # Up to the file's 1e-4 rounding the weights are the original's.
+    assert (np.abs(round_weight(W) - W_ref) < 1e-9).mean() >= 0.999
+
+
+def test_matches_pinocchio_attachment_with_octree_field():
+    _against_reference_octree("test", 0.002)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["cheb", "Model1"])
+def test_matches_pinocchio_attachment_with_octree_field_slow(name):
+    _against_reference_octree(name, 0.002)
