@@ -279,3 +279,27 @@ def test_reference_skin_metrics_own_mapping(case):
     if case == "male_base_mesh_rot":  # every mapping agrees, both ways
         for k in ("precision", "recall", "avg_l1"):
             assert res["skin_mutual"][k] == pytest.approx(ref["skin_mutual"][k], rel=1e-9), k
+
+
+def test_run_eval_dev_split_with_reference_rigs(monkeypatch, capsys):
+    """The runner on the real dev split, its rigger replaced by the original's outputs."""
+    from rigjax import pipeline
+
+    require_shared("corpus", "rigged")
+    refs = {m: _reference(m) for m in ("cesium_man", "fox")}
+
+    def fake_rig(mesh, skeleton, config=None):
+        for _ref, gt, pj, pp, names, PW in refs.values():
+            if mesh == gt.mesh_path:
+                assert skeleton == gt.template
+                return SimpleNamespace(joints=pj, parents=pp, names=names, weights=PW,
+                                       mesh=SimpleNamespace(input_to_mesh=np.arange(len(PW))))
+        raise EmbeddingError("not in this test")
+
+    monkeypatch.setattr(pipeline, "rig", fake_rig)
+    assert ev.run_eval("dev") == 1
+    lines = {ln.split()[0]: ln for ln in capsys.readouterr().out.splitlines()[2:]}
+    assert set(lines) == {"cesium_man", "male_base_mesh", "fox", "quaternius_wolf", "rigged_simple", "spider"}
+    for m, (ref, *_rest) in refs.items():
+        assert lines[m].split()[1] == f"{ref['cd_j2j']:.2f}" and lines[m].endswith("ok")
+    assert "FAILED EmbeddingError" in lines["quaternius_wolf"] and "skipped" in lines["spider"]
