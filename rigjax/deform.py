@@ -57,7 +57,7 @@ def axis_angle_to_matrix(aa):
     a = jnp.where(small, 1.0 - t2 / 6.0, jnp.sin(t) / t)
     b = jnp.where(small, 0.5 - t2 / 24.0, (1.0 - jnp.cos(t)) / t2s)
     k = _skew(aa)
-    eye = jnp.eye(3, dtype=k.dtype)
+    eye = jnp.broadcast_to(jnp.eye(3, dtype=k.dtype), k.shape)
     return eye + a[..., None, None] * k + b[..., None, None] * (k @ k)
 
 
@@ -205,7 +205,7 @@ def forward_kinematics(rotations, rest_joints, parents, root_translation=None, *
     batch = jnp.broadcast_shapes(batch, root_translation.shape[:-1])
     rot = jnp.broadcast_to(rot, batch + rot.shape[-3:])
     world_r = [rot[..., 0, :, :]]
-    world_t = [jnp.broadcast_to(rest[0] + root_translation, batch + (3,))]
+    world_t = [jnp.broadcast_to(root_translation, batch + (3,)) + jnp.broadcast_to(rest[0], batch + (3,))]
     for j in range(1, len(par)):
         p = par[j]
         world_r.append(world_r[p] @ rot[..., j, :, :])
@@ -280,7 +280,7 @@ def dqs(vertices, weights, transforms):
     qr, qd = _dual_quaternions(transforms)  # (..., B, 4)
     pivot = jnp.argmax(w, axis=1)  # (V,)
     dots = jnp.einsum("...bk,...vk->...vb", qr, qr[..., pivot, :])
-    sw = w * jnp.where(dots < 0, -1.0, 1.0)  # (..., V, B)
+    sw = jnp.broadcast_to(w, dots.shape) * jnp.where(dots < 0, -1.0, 1.0)  # (..., V, B)
     br = jnp.einsum("...vb,...bk->...vk", sw, qr)
     bd = jnp.einsum("...vb,...bk->...vk", sw, qd)
     n = jnp.linalg.norm(br, axis=-1, keepdims=True)
@@ -288,6 +288,7 @@ def dqs(vertices, weights, transforms):
     bd = bd / n
     r, w0 = br[..., :3], br[..., 3:]
     d, we = bd[..., :3], bd[..., 3:]
+    v = jnp.broadcast_to(v, r.shape)
     rotated = v + 2.0 * jnp.cross(r, jnp.cross(r, v) + w0 * v)
     trans = 2.0 * (w0 * d - we * r + jnp.cross(r, d))
     return rotated + trans
