@@ -73,28 +73,29 @@ class Rig:
         return self.weights[index[index >= 0]]
 
     def deform(self, pose, *, root_translation=None, method: str = "lbs") -> np.ndarray:
-        """Pose the mesh: ``pose`` is per-joint local rotations (..., J, 3) axis-angle or
-        (..., J, 3, 3) matrices about the rest joints; returns (..., V, 3) input coordinates."""
+        """Pose the mesh.
+
+        ``pose``: per-joint local rotations about the rest joints, (..., J, 3) axis-angle,
+        (..., J, 4) xyzw quaternions or (..., J, 3, 3) matrices; ``root_translation`` (..., 3)
+        in input units; ``method`` ``"lbs"`` or ``"dqs"``. Returns (..., V, 3) input coordinates.
+        """
         from . import deform
 
-        return np.asarray(
-            deform.pose_mesh(
-                self.vertices, self.weights, self.joints, self.parents, pose,
-                root_translation=root_translation, method=method,
-            )
-        )
+        if method not in ("lbs", "dqs"):
+            raise RigError(f"unknown skinning method {method!r} (use 'lbs' or 'dqs')")
+        transforms, _ = deform.pose_bones(pose, self.joints, self.skeleton.parents, root_translation)
+        skin = deform.lbs if method == "lbs" else deform.dqs
+        return np.asarray(skin(self.vertices, self.weights, transforms))
 
     def to_gltf(self, path: str | Path, motion=None) -> Path:
-        """Write a skinned glTF 2.0 binary (``.glb``), optionally animated by ``motion``."""
+        """Write a skinned glTF 2.0 binary (``.glb``), optionally animated by a
+        :class:`rigjax.motion.Motion` made for this rig (see :func:`motion_for_rig`)."""
         from .io import gltf
 
-        animation = None
-        if motion is not None:
-            animation = motion.to_animation(self.skeleton, self.joints)
         path = Path(path)
         gltf.write_rig_glb(
             path, self.vertices, self.mesh.faces, self.joints, self.parents, self.names,
-            self.weights, animation=animation,
+            self.weights, animation=motion,
         )
         return path
 
@@ -111,10 +112,18 @@ class Rig:
         tmp = Path(tempfile.mkdtemp(prefix=".rigjax-", dir=out))
         try:
             pinocchio.write_skeleton_out(tmp / "skeleton.out", self.joints, self.parents)
-            pinocchio.write_attachment_out(tmp / "attachment.out", self.input_weights)
+            from_file = Path(self.mesh.source).is_file()
+            # For a mesh from arrays the rows follow mesh.obj, written below.
+            pinocchio.write_attachment_out(
+                tmp / "attachment.out", self.input_weights if from_file else self.weights
+            )
             self.to_gltf(tmp / "rig.glb")
             (tmp / "report.json").write_text(json.dumps(_jsonable(self.report), indent=2) + "\n")
-            for name in ("skeleton.out", "attachment.out", "rig.glb", "report.json"):
+            names = ["skeleton.out", "attachment.out", "rig.glb", "report.json"]
+            if not from_file:  # a mesh from arrays: keep it with the rig
+                self.mesh.to_trimesh(input_coordinates=True).export(tmp / "mesh.obj")
+                names.append("mesh.obj")
+            for name in names:
                 os.replace(tmp / name, out / name)
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -201,6 +210,7 @@ def rig(
     report: dict[str, Any] = {
         "source": m.source,
         "skeleton": skel.name,
+        "skeleton_spec": skel.name if isinstance(skeleton, Skeleton) else str(skeleton),
         "mesh": dict(m.diagnostics),
         "weights": weights,
     }
@@ -265,3 +275,66 @@ def _hint_to_normalized(m: Mesh, v):
     if isinstance(v, tuple | list) and len(v) == 2 and np.ndim(v[0]) == 1:
         return (tuple(m.to_normalized(np.asarray(v[0], float))), float(v[1]) * m.scale)
     return tuple(m.to_normalized(np.asarray(v, float)))
+
+
+def load_rig(rig_dir: str | Path) -> Rig:
+    """Read back a rig written by :meth:`Rig.save` (needs the mesh named in ``report.json``)."""
+    from .io import pinocchio
+
+    d = Path(rig_dir)
+    rep_path = d / "report.json"
+    if not rep_path.is_file():
+        raise RigError(f"{d}: not a rig folder (no report.json)")
+    try:
+        report = json.loads(rep_path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise RigError(f"{rep_path}: unreadable ({e})") from None
+    source = report.get("source")
+    if not source or source.startswith("<"):
+        mesh_path = d / "mesh.obj"
+        if not mesh_path.is_file():
+            raise RigError(f"{d}: the rig's mesh {source!r} is not a file and there is no mesh.obj")
+        source = mesh_path
+    m = load_mesh(source)
+    skel = load_skeleton(report.get("skeleton_spec", report.get("skeleton", "human")))
+    joints, parents = pinocchio.read_skeleton_out(d / "skeleton.out")
+    if tuple(int(p) for p in parents) != tuple(skel.parents):
+        raise RigError(f"{d / 'skeleton.out'}: joints do not match the skeleton {skel.name!r}")
+    w_in = pinocchio.read_attachment_out(d / "attachment.out")
+    index = m.input_to_mesh
+    used = index[index >= 0]
+    if len(w_in) != len(used) or w_in.shape[1] != skel.n_joints - 1:
+        raise RigError(f"{d / 'attachment.out'}: {w_in.shape} weights do not fit the mesh {source}")
+    w = np.zeros((m.n_vertices, skel.n_joints - 1))
+    w[used] = w_in
+    w /= np.maximum(w.sum(1, keepdims=True), 1e-12)
+    return Rig(m, skel, joints, w, report)
+
+
+def motion_for_rig(r: Rig, motion_path: str | Path, frames: int | None = None):
+    """Read a motion (Pinocchio demo ``.txt`` or ``.bvh``) and retarget it onto ``r``."""
+    from .motion import load_motion
+
+    mo = load_motion(motion_path, rest_joints=r.joints, names=r.names, parents=r.skeleton.parents)
+    if frames is not None:
+        mo = mo.slice(0, frames)
+    return mo
+
+
+def save_animation(
+    r: Rig, motion, out: str | Path, frames: int | None = None, step: int | None = None
+) -> Path:
+    """Animate ``r`` with ``motion`` (a path or a Motion): ``.glb`` (animated glTF) or ``.gif``."""
+    out = Path(out)
+    if out.suffix.lower() not in (".glb", ".gif"):
+        raise RigError(f"{out}: the output must be a .glb or a .gif")
+    mo = motion_for_rig(r, motion, frames) if isinstance(motion, str | Path) else motion
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if out.suffix.lower() == ".glb":
+        return r.to_gltf(out, motion=mo)
+    from . import preview
+
+    if step is None:
+        step = max(1, int(round(mo.fps / 15)))
+    frames_rgb, fps = preview.render_motion(r.vertices, r.mesh.faces, r.weights, mo, step=step)
+    return preview.save_gif(out, frames_rgb, fps)

@@ -1,0 +1,101 @@
+"""``rigjax demo``: rig and animate a procedural character, with no downloaded data.
+
+The character knows its own ground-truth joints, so the demo also reports how far the rig's
+joints are from them.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ._config import stage_params
+
+
+def procedural_walk(rig, n_frames: int | None = None, fps: float | None = None):
+    """A looping walk cycle for a human or quadruped rig, as a :class:`rigjax.motion.Motion`.
+
+    Legs swing about the x axis at the hips' children, knees bend, arms swing opposite to the
+    legs. Amplitudes (degrees) come from ``configs/stages.toml`` [demo].
+    """
+    from .motion import Motion
+
+    p = stage_params("demo")
+    T = int(n_frames or p["walk_frames"])
+    fps = float(fps or p["walk_fps"])
+    names = rig.names
+    J = len(names)
+    phase = 2 * np.pi * np.arange(T) / T
+    rot = np.tile(np.eye(3), (T, J, 1, 1))
+
+    def about_x(deg):
+        a = np.radians(deg)
+        c, s = np.cos(a), np.sin(a)
+        R = np.zeros((len(a), 3, 3))
+        R[:, 0, 0] = 1
+        R[:, 1, 1], R[:, 1, 2], R[:, 2, 1], R[:, 2, 2] = c, -s, s, c
+        return R
+
+    swing, knee, arm = float(p["walk_swing_deg"]), float(p["walk_knee_deg"]), float(p["walk_arm_deg"])
+    for j, n in enumerate(names):
+        side = -1.0 if n.startswith("l") or n.startswith("hl") else 1.0
+        if n in ("lthigh", "rthigh", "lshoulder", "rshoulder") and rig.skeleton.name != "human":
+            # quadruped: front and hind legs in opposite phase, diagonal pairs together
+            front = n.endswith("shoulder")
+            s = side * (-1.0 if front else 1.0)
+            rot[:, j] = about_x(swing * s * np.sin(phase))
+        elif n in ("lthigh", "rthigh"):
+            rot[:, j] = about_x(swing * side * np.sin(phase))
+        elif n in ("lknee", "rknee", "lhknee", "rhknee", "lfknee", "rfknee"):
+            rot[:, j] = about_x(knee * np.maximum(0.0, -side * np.sin(phase)) + 0.0)
+        elif n in ("lshoulder", "rshoulder"):
+            rot[:, j] = about_x(-arm * side * np.sin(phase))
+    root = np.zeros((T, 3))
+    extent = float(np.ptp(rig.joints, axis=0).max())
+    root[:, 1] = 0.01 * extent * np.cos(2 * phase)
+    return Motion(
+        tuple(names), tuple(rig.skeleton.parents), np.asarray(rig.joints, float), rot, root, fps,
+        "<procedural walk>",
+    )
+
+
+def run_demo(out: Path, kind: str = "biped", verbose: bool = True) -> dict:
+    """Build a procedural character, rig it, animate it; write the rig, ``walk.glb`` and ``walk.gif``."""
+    from .pipeline import rig, save_animation
+    from .procedural import make_biped, make_quadruped
+
+    char = make_biped() if kind == "biped" else make_quadruped()
+    mesh = char.to_mesh()
+    r = rig(mesh, char.skeleton, verbose=verbose)
+    err = np.linalg.norm(r.joints - char.joints, axis=1) / float(np.ptp(char.vertices, axis=0).max())
+    r.report["ground_truth"] = {
+        "joint_error_mean_percent": float(100 * err.mean()),
+        "joint_error_max_percent": float(100 * err.max()),
+        "worst_joint": char.names[int(err.argmax())],
+    }
+    out = Path(out)
+    r.save(out)
+    walk = procedural_walk(r)
+    save_animation(r, walk, out / "walk.glb")
+    save_animation(r, walk, out / "walk.gif", step=2)
+    (out / "report.json").write_text(json.dumps(_jsonable(r.report), indent=2) + "\n")
+    if verbose:
+        t = r.report["timings"]["total"]
+        print(
+            f"rigged a procedural {kind} ({mesh.n_vertices} vertices, {r.skeleton.n_joints} joints) "
+            f"in {t:.2f} s; joint error vs ground truth: mean {100 * err.mean():.2f} %, "
+            f"max {100 * err.max():.2f} % ({char.names[int(err.argmax())]}) of the height",
+            file=sys.stderr,
+        )
+        print(f"wrote {out}/: skeleton.out attachment.out rig.glb report.json mesh.obj walk.glb walk.gif",
+              file=sys.stderr)
+    return r.report
+
+
+def _jsonable(x):
+    from .pipeline import _jsonable as j
+
+    return j(x)
