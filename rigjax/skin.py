@@ -30,8 +30,10 @@ __all__ = [
     "IglSignedDistance",
     "bone_heat",
     "bone_heat_arrays",
+    "bone_heat_jax",
     "bone_segments",
     "cotangent_weights",
+    "heat_mask",
     "heat_system",
     "line_of_sight",
     "segment_distances",
@@ -308,13 +310,69 @@ def bone_heat_arrays(
     """Bone-heat weights for raw arrays ``V (V, 3)`` normalized, ``F (F, 3)`` int.
 
     See :func:`bone_heat`. ``report`` holds ``seconds`` (distance, visibility, assembly, factor,
-    solve, post) and counts: ``vertices``, ``bones``, ``walks`` (line-of-sight tests),
+    solve, post, total) and counts: ``vertices``, ``bones``, ``walks`` (line-of-sight tests),
     ``cone_rejected``, ``field_calls``, ``no_visible_bone`` (vertices none of whose nearest bones is
     visible, so H = 0), ``fallback_components`` / ``fallback_vertices`` (connected pieces with no
     heat anywhere; they take heat from their nearest bones regardless of visibility), and
     ``zero_rows`` (vertices whose weights all fell below ``min_weight``; they get their nearest bone).
     """
     p = skin_params(params)
+    t0 = time.perf_counter()
+    V, F, hot, d, S, report = _heat_mask(V, F, joints, parents, field, p)
+    sec = report["seconds"]
+
+    t = time.perf_counter()
+    dmin = d.min(axis=1)
+    HS = hot.sum(axis=1) * p["heat_weight"] / (p["distance_epsilon"] + dmin) ** 2 * (p["area_epsilon"] + S)
+    A = heat_system(V, F, HS, p["cot_epsilon"])
+    rhs = np.where(hot, HS[:, None], 0.0)
+    sec["assembly"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    lu = _factor(A)
+    sec["factor"] = time.perf_counter() - t
+    t = time.perf_counter()
+    w = lu.solve(rhs)
+    sec["solve"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    w = np.where(np.isfinite(w), w, 0.0)
+    w = np.minimum(w, p["max_weight"])
+    w = np.where(w > p["min_weight"], w, 0.0)
+    tot = w.sum(axis=1)
+    zero = tot <= 0
+    if zero.any():
+        w[zero] = 0.0
+        w[zero, d[zero].argmin(axis=1)] = 1.0
+        tot = w.sum(axis=1)
+    w = w / tot[:, None]
+    sec["post"] = time.perf_counter() - t
+    sec["total"] = time.perf_counter() - t0
+    report["zero_rows"] = int(zero.sum())
+    return w, report
+
+
+def heat_mask(
+    V: np.ndarray,
+    F: np.ndarray,
+    joints: np.ndarray,
+    parents,
+    *,
+    field: ScalarField | None = None,
+    params: dict | None = None,
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """Which bones heat each vertex: ``(hot (V, B) bool, report)``.
+
+    ``hot[i, b]``: bone b is one of vertex i's nearest bones (within ``tie_factor``) and visible
+    from it, or, for a connected piece where no vertex sees any bone, one of its nearest bones. The
+    heat of vertex i is ``hot[i].sum() * heat_weight / (1e-8 + dmin_i)^2``. This is the discrete,
+    non-differentiable part of bone heat; :func:`bone_heat_jax` takes it as given.
+    """
+    _, _, hot, _, _, report = _heat_mask(V, F, joints, parents, field, skin_params(params))
+    return hot, report
+
+
+def _heat_mask(V, F, joints, parents, field, p):
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F).astype(np.int64)
     if V.ndim != 2 or V.shape[1] != 3 or len(V) == 0 or not np.all(np.isfinite(V)):
@@ -324,14 +382,14 @@ def bone_heat_arrays(
     heads, tails = bone_segments(joints, parents)
     n, B = len(V), len(heads)
     sec: dict[str, float] = {}
-    t0 = time.perf_counter()
+    t = time.perf_counter()
 
     # Nearest bones (ties within tie_factor share the heat).
     d, proj = segment_distances(V, heads, tails)
     dmin = d.min(axis=1)
     tied = d <= p["tie_factor"] * dmin[:, None]
     S, normals = _face_geometry(V, F)
-    sec["distance"] = time.perf_counter() - t0
+    sec["distance"] = time.perf_counter() - t
 
     # Visibility of each tied bone: the normal cone first (cheap), then the line of sight.
     # Only tied bones are tested: the original also tests bones within 1.0001 dmin, but only the
@@ -356,56 +414,15 @@ def bone_heat_arrays(
     )
     vis = np.zeros(len(vi), bool)
     vis[np.flatnonzero(cone)[sight]] = True
-    visible = np.zeros((n, B), bool)
-    visible[vi[vis], bi[vis]] = True
-    sec["visibility"] = time.perf_counter() - t
-
-    # Heat and right-hand sides.
-    t = time.perf_counter()
-    k_vis = visible.sum(axis=1)
-    inv_d2 = p["heat_weight"] / (p["distance_epsilon"] + dmin) ** 2
-    H = k_vis * inv_d2
-    hot = visible
+    hot = np.zeros((n, B), bool)
+    hot[vi[vis], bi[vis]] = True
+    no_visible = ~hot.any(axis=1)
     # Connected pieces with no heat anywhere would make A singular: heat their nearest bones.
     adj = sp.coo_matrix((np.ones(3 * len(F)), (F.ravel(), np.roll(F, 1, axis=1).ravel())), shape=(n, n))
     n_comp, comp = connected_components(adj, directed=False)
-    comp_heat = np.bincount(comp, H, minlength=n_comp)
-    cold = comp_heat[comp] <= 0
-    if cold.any():
-        hot = visible.copy()
-        hot[cold] = tied[cold]
-        H = np.where(cold, tied.sum(axis=1) * inv_d2, H)
-    HS = H * (p["area_epsilon"] + S)
-    A = heat_system(V, F, HS, p["cot_epsilon"])
-    rhs = np.where(hot, HS[:, None], 0.0)
-    sec["assembly"] = time.perf_counter() - t
-
-    t = time.perf_counter()
-    try:
-        # A is symmetric (positive definite once every piece has heat): a minimum-degree ordering
-        # of A + A^T with diagonal pivots (SuperLU's symmetric mode) is a Cholesky in effect and
-        # ~100x faster than SuperLU's default partial pivoting here (0.04 s vs 3.6 s, 13k vertices).
-        lu = spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
-    except RuntimeError as e:
-        raise SkinningError(f"bone-heat system could not be factored ({e})") from None
-    sec["factor"] = time.perf_counter() - t
-    t = time.perf_counter()
-    w = lu.solve(rhs)
-    sec["solve"] = time.perf_counter() - t
-
-    t = time.perf_counter()
-    w = np.where(np.isfinite(w), w, 0.0)
-    w = np.minimum(w, p["max_weight"])
-    w = np.where(w > p["min_weight"], w, 0.0)
-    tot = w.sum(axis=1)
-    zero = tot <= 0
-    if zero.any():
-        w[zero] = 0.0
-        w[zero, d[zero].argmin(axis=1)] = 1.0
-        tot = w.sum(axis=1)
-    w = w / tot[:, None]
-    sec["post"] = time.perf_counter() - t
-    sec["total"] = time.perf_counter() - t0
+    cold = np.bincount(comp, hot.any(axis=1), minlength=n_comp)[comp] == 0
+    hot[cold] = tied[cold]
+    sec["visibility"] = time.perf_counter() - t
 
     report: dict[str, Any] = {
         "seconds": sec,
@@ -414,12 +431,101 @@ def bone_heat_arrays(
         "walks": int(cone.sum()),
         "cone_rejected": int((~cone).sum()),
         "field_calls": int(calls),
-        "no_visible_bone": int((k_vis == 0).sum()),
-        "components": int(len(np.unique(comp))),
+        "no_visible_bone": int(no_visible.sum()),
+        "components": int(n_comp),
         "fallback_components": int(len(np.unique(comp[cold]))),
         "fallback_vertices": int(cold.sum()),
-        "zero_rows": int(zero.sum()),
     }
     if isinstance(field, IglSignedDistance):
         report["field_evaluations"] = int(field.evaluations)
-    return w, report
+    return V, F, hot, d, S, report
+
+
+def _factor(A: sp.csc_matrix):
+    try:
+        # A is symmetric (positive definite once every piece has heat): a minimum-degree ordering
+        # of A + A^T with diagonal pivots (SuperLU's symmetric mode) is a Cholesky in effect and
+        # ~100x faster than SuperLU's default partial pivoting here (0.04 s vs 3.6 s, 13k vertices).
+        return spla.splu(
+            A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True}
+        )
+    except RuntimeError as e:
+        raise SkinningError(f"bone-heat system could not be factored ({e})") from None
+
+
+def bone_heat_jax(
+    V: np.ndarray, F: np.ndarray, joints, parents, hot: np.ndarray, *, params: dict | None = None
+):
+    """Bone-heat weights as a JAX function of the joints, with the heat mask held fixed.
+
+    Parameters
+    ----------
+    V : (V, 3), F : (F, 3) numpy, the mesh (normalized units; not differentiated).
+    joints : (J, 3) JAX or numpy array, normalized units; differentiable (``jax.grad``, ``jvp``).
+    parents : (J,) int.
+    hot : (V, J-1) bool from :func:`heat_mask` (visibility is discrete, so it is not differentiated).
+
+    Returns
+    -------
+    (V, J-1) JAX float64 weights, equal to :func:`bone_heat_arrays` for the same mask.
+
+    The solve runs on the host (``jax.pure_callback``, SuperLU as in :func:`bone_heat_arrays`) with a
+    ``custom_vjp``: for ``A(h) w_b = h chi_b`` with ``A = -L + diag(h)``, the cotangent of ``h`` is
+    ``sum_b lambda_b (chi_b - w_b)`` with ``lambda = A^-1 g`` (A is symmetric: the same factor).
+    Only reverse mode is defined.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    p = skin_params(params)
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F).astype(np.int64)
+    P = np.asarray(parents).astype(np.int64).reshape(-1)
+    bone_segments(np.zeros((len(P), 3)), P)  # validates the tree
+    chi = np.asarray(hot, dtype=np.float64)
+    n, B = chi.shape
+    if n != len(V) or B != len(P) - 1:
+        raise SkinningError(f"hot must be ({len(V)}, {len(P) - 1}), got {chi.shape}")
+    S, _ = _face_geometry(V, F)
+    K = heat_system(V, F, np.zeros(n), p["cot_epsilon"])  # -L
+    cache: dict[bytes, Any] = {}
+
+    def factor(h):
+        key = np.asarray(h, dtype=np.float64).tobytes()
+        if key not in cache:
+            cache.clear()
+            cache[key] = _factor((K + sp.diags(np.asarray(h, dtype=np.float64))).tocsc())
+        return cache[key]
+
+    shape = jax.ShapeDtypeStruct((n, B), jnp.float64)
+
+    @jax.custom_vjp
+    def solve(h):
+        return jax.pure_callback(lambda h: factor(h).solve(chi * np.asarray(h)[:, None]), shape, h)
+
+    def solve_fwd(h):
+        w = solve(h)
+        return w, (h, w)
+
+    def solve_bwd(res, g):
+        h, w = res
+        lam = jax.pure_callback(lambda h, g: factor(h).solve(np.asarray(g, dtype=np.float64)), shape, h, g)
+        return (jnp.sum(lam * (chi - w), axis=1),)
+
+    solve.defvjp(solve_fwd, solve_bwd)
+
+    J = jnp.asarray(joints, dtype=jnp.float64)
+    heads, tails = J[1:], J[P[1:]]
+    AC = tails - heads
+    L2 = jnp.sum(AC * AC, axis=1)
+    rel = V[:, None, :] - heads[None]
+    t = jnp.clip(jnp.einsum("nbk,bk->nb", rel, AC) / jnp.where(L2 > 0, L2, 1.0), 0.0, 1.0)
+    d = jnp.linalg.norm(rel - t[..., None] * AC[None], axis=-1)
+    dmin = jnp.min(d, axis=1)
+    HS = chi.sum(axis=1) * p["heat_weight"] / (p["distance_epsilon"] + dmin) ** 2 * (p["area_epsilon"] + S)
+    w = solve(HS)
+    w = jnp.minimum(w, p["max_weight"])
+    w = jnp.where(w > p["min_weight"], w, 0.0)
+    tot = jnp.sum(w, axis=1, keepdims=True)
+    nearest = jax.nn.one_hot(jnp.argmin(d, axis=1), B, dtype=jnp.float64)
+    return jnp.where(tot > 0, w / jnp.where(tot > 0, tot, 1.0), nearest)

@@ -416,3 +416,33 @@ def test_matches_pinocchio_attachment_with_octree_field():
 @pytest.mark.parametrize("name", ["cheb", "Model1"])
 def test_matches_pinocchio_attachment_with_octree_field_slow(name):
     _against_reference_octree(name, 0.002)
+
+
+def test_bone_heat_jax_matches_and_its_gradient_is_right():
+    import jax
+    import jax.numpy as jnp
+
+    from rigjax.skin import bone_heat_jax, heat_mask
+
+    V, F = _capsule()
+    J = np.array([[0.2, 0.5, 0.5], [0.5, 0.51, 0.49], [0.8, 0.5, 0.52]])
+    P = [-1, 0, 1]
+    hot, _ = heat_mask(V, F, J, P)
+    W_np, _ = bone_heat_arrays(V, F, J, P)
+    W_jx = jax.jit(lambda j: bone_heat_jax(V, F, j, P, hot))(jnp.asarray(J))
+    np.testing.assert_allclose(np.asarray(W_jx), W_np, atol=1e-10)
+
+    c = np.random.default_rng(4).normal(size=W_np.shape)
+
+    @jax.jit
+    def loss(j):
+        return jnp.sum(c * bone_heat_jax(V, F, j, P, hot))
+
+    g = np.asarray(jax.jit(jax.grad(loss))(jnp.asarray(J)))
+    assert np.all(np.isfinite(g)) and np.abs(g).max() > 1e-3
+    h = 1e-6
+    for j, k in [(1, 0), (1, 1), (2, 2), (0, 1)]:
+        e = np.zeros_like(J)
+        e[j, k] = h
+        fd = (float(loss(jnp.asarray(J + e))) - float(loss(jnp.asarray(J - e)))) / (2 * h)
+        assert abs(fd - g[j, k]) <= 1e-4 * max(1.0, abs(fd)), (j, k, fd, g[j, k])
