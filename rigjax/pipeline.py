@@ -208,7 +208,7 @@ def rig(
     m = mesh if isinstance(mesh, Mesh) else stages.run("load", load_mesh, mesh)
     skel = load_skeleton(skeleton)
     report: dict[str, Any] = {
-        "source": m.source,
+        "source": str(Path(m.source).resolve()) if Path(m.source).is_file() else m.source,
         "skeleton": skel.name,
         "skeleton_spec": skel.name if isinstance(skeleton, Skeleton) else str(skeleton),
         "mesh": dict(m.diagnostics),
