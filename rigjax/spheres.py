@@ -7,7 +7,8 @@ Follows Pinocchio's ``sampleMedialSurface``, ``packSpheres`` and ``connectSample
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field as dc_field
+from dataclasses import dataclass
+from dataclasses import field as dc_field
 
 import numpy as np
 import scipy.sparse as sps
@@ -15,7 +16,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from ._config import stage_params
-from .field import DistanceField, _trilinear_weights, build_distance_field, trilinear_gradient
+from .field import DistanceField, build_distance_field, trilinear_gradient, trilinear_value
 from .graph import Graph, Spheres, graph_from_edges
 
 #: (8, 3) the cube's corner directions (+-1, +-1, +-1).
@@ -37,6 +38,61 @@ def _min_dot(field: DistanceField, P: np.ndarray, rad: np.ndarray | float) -> np
     return dots.min(axis=1)
 
 
+def _disagree(field, p, eps, sigma, slots, cell, min_dot) -> np.ndarray:
+    """(M,) bool: smallest pairwise cosine of the gradients at p + eps (+-1, +-1, +-1) <= min_dot.
+
+    ``cell[tau]`` (M,) is the leaf holding the offsets whose coordinates in ``tau`` are negative (all
+    coordinates outside ``sigma`` are off any cell boundary). First one gradient per slot, at a
+    representative offset, with a rigorous bound on how far the other offsets' directions can turn
+    (second derivatives of the trilinear cell); only the undecided points get all 8 gradients.
+    """
+    lo_all, size_all, _, corners = field._np()
+    spread = 2.0 * eps * np.sqrt(3 - bin(sigma).count("1"))  # offsets of one slot lie this close
+    g, turn = [], []
+    for tau in slots:
+        c = cell[tau]
+        sc = size_all[c]
+        q = p + eps * _SIGNS[7 - tau]
+        gt = trilinear_gradient(corners[c], (q - lo_all[c]) / sc[:, None], sc)
+        n = np.linalg.norm(gt, axis=1)
+        g.append(np.divide(gt, n[:, None], out=np.zeros_like(gt), where=n[:, None] > 0))
+        # |change of the unit gradient| <= 2 |H| dx / |g|.
+        with np.errstate(divide="ignore"):
+            turn.append(np.where(n > 0, 2.0 * _hessian_bound(corners[c], sc) * spread / n, np.inf))
+    g, turn = np.stack(g, 1), np.stack(turn, 1)
+    a, b = np.triu_indices(len(slots), k=1)
+    d = np.einsum("mpk,mpk->mp", g[:, a], g[:, b])
+    slack = turn[:, a] + turn[:, b]
+    lower = (d - slack).min(axis=1)
+    if spread > 0:
+        lower = np.minimum(lower, (1.0 - 2.0 * turn**2).min(axis=1))
+    upper = (d + slack).min(axis=1)
+    out = upper <= min_dot
+    todo = np.flatnonzero(~out & ~(lower > min_dot))
+    if len(todo):
+        gg = np.empty((len(todo), 8, 3))
+        for o in range(8):
+            c = cell[(7 - o) & sigma][todo]
+            sc = size_all[c]
+            q = p[todo] + eps * _SIGNS[o]
+            gg[:, o] = trilinear_gradient(corners[c], (q - lo_all[c]) / sc[:, None], sc)
+        n = np.linalg.norm(gg, axis=2, keepdims=True)
+        gg = np.divide(gg, n, out=np.zeros_like(gg), where=n > 0)
+        out[todo] = np.einsum("mpk,mpk->mp", gg[:, _PAIRS[:, 0]], gg[:, _PAIRS[:, 1]]).min(axis=1) <= min_dot
+    return out
+
+
+def _hessian_bound(c: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """(M,) bound on the spectral norm of the trilinear cell's Hessian over the cell (Frobenius)."""
+    total = np.zeros(len(c))
+    for a, b in ((0, 1), (0, 2), (1, 2)):
+        ba, bb = 1 << a, 1 << b
+        base = [0, 7 - ba - bb]  # the two values of the third coordinate's bit
+        mixed = [np.abs(c[:, k + ba + bb] - c[:, k + ba] - c[:, k + bb] + c[:, k]) for k in base]
+        total += np.maximum(*mixed) ** 2
+    return np.sqrt(2.0 * total) / s**2
+
+
 def _face_grid(n: int) -> np.ndarray:
     """(3 n^2 - 3 n + 1, 3) integer steps of the grids on the three faces through a cell's low corner.
 
@@ -50,7 +106,9 @@ def _face_grid(n: int) -> np.ndarray:
     return np.concatenate([xy, yz, xz])
 
 
-def medial_samples(field: DistanceField, tolerance: float | None = None, params: dict | None = None) -> Spheres:
+def medial_samples(
+    field: DistanceField, tolerance: float | None = None, params: dict | None = None
+) -> Spheres:
     """Samples of the medial surface as spheres (centre, inside depth), largest first.
 
     For each octree leaf (centre c, half diagonal h) whose gradients at c + h (+-1, +-1, +-1) disagree
@@ -82,10 +140,8 @@ def medial_samples(field: DistanceField, tolerance: float | None = None, params:
     min_dot = float(mp["min_dot"])
     eps = tol * 0.001
     lo_all, size_all, _, corners = field._np()
+    cmin = corners.min(axis=1)
     leaf = field.leaf_nodes()
-    # A point of a leaf's low faces is evaluated in that leaf, where the interpolant is bounded by the
-    # corner values: leaves with no corner deeper than min_depth can yield nothing.
-    leaf = leaf[corners[leaf].min(axis=1) < -min_depth]
     size = size_all[leaf]
     centre = lo_all[leaf] + 0.5 * size[:, None]
     leaf = leaf[_min_dot(field, centre, size * (0.5 * np.sqrt(3.0))) <= min_dot]
@@ -95,36 +151,37 @@ def medial_samples(field: DistanceField, tolerance: float | None = None, params:
         nodes = leaf[size == s]
         # Pinocchio's loop "for (x = lo; x <= hi; x += step)"; s / step is never an integer here.
         grid = _face_grid(int(np.floor(s / tol + 1e-9)) + 1)
-        t = grid * (tol / s)
-        d = -(corners[nodes] @ _trilinear_weights(t).T)  # (leaves, grid points), inside the owner
-        li, gi = np.nonzero(d > min_depth)
-        P.append(lo_all[nodes[li]] + grid[gi] * tol)
-        depth.append(d[li, gi])
-        owner.append(nodes[li])
-        on.append(grid[gi] == 0)
+        X = (lo_all[nodes][:, None, :] + grid[None] * tol).reshape(-1, 3)
+        # A point on a low face is evaluated in the cell below it (split planes go down), where the
+        # interpolant is at least the smallest corner value: skip the cells that cannot be deep enough.
+        cell = field._locate(X)
+        idx = np.flatnonzero(cmin[cell] < -min_depth)
+        c = cell[idx]
+        d = -trilinear_value(corners[c], (X[idx] - lo_all[c]) / size_all[c][:, None])
+        good = d > min_depth
+        idx = idx[good]
+        P.append(X[idx])
+        depth.append(d[good])
+        owner.append(nodes[idx // len(grid)])
+        on.append(grid[idx % len(grid)] == 0)
     if not P:
         return Spheres(np.zeros((0, 3)), np.zeros(0))
     P, depth, owner, on = (np.concatenate(x) for x in (P, depth, owner, on))
-    # Group the points by which coordinates lie on a low face (bit a); the cells around p are then the
-    # slots tau within that mask (bit a of tau: offset -eps in coordinate a; slot 0 is the owner).
+    # Group the points by which coordinates lie on a low face (bit a of sigma). The cell holding an
+    # offset point p + eps * sign depends only on the signs of those coordinates (slot tau = the bits
+    # with sign -1), so each slot is located once.
     mask = on @ np.array([1, 2, 4])
     keep = np.zeros(len(P), dtype=bool)
     for sigma in range(1, 8):
         rows = np.flatnonzero(mask == sigma)
         if len(rows) == 0:
             continue
+        p = P[rows]
         slots = [tau for tau in range(8) if tau & ~sigma == 0]
-        o = owner[rows]
-        s = size_all[o]
-        g = [trilinear_gradient(corners[o], (P[rows] + eps - lo_all[o]) / s[:, None], s)]
+        cell = {0: owner[rows]}
         for tau in slots[1:]:
-            sign = np.where((tau >> np.arange(3)) & 1, -1.0, 1.0)
-            g.append(field.gradient(P[rows] + eps * sign))
-        g = np.stack(g, axis=1)
-        n = np.linalg.norm(g, axis=2, keepdims=True)
-        g = np.divide(g, n, out=np.zeros_like(g), where=n > 0)
-        a, b = np.triu_indices(len(slots), k=1)
-        keep[rows] = np.einsum("mpk,mpk->mp", g[:, a], g[:, b]).min(axis=1) <= min_dot
+            cell[tau] = field._locate(p + eps * _SIGNS[7 - tau])
+        keep[rows] = _disagree(field, p, eps, sigma, slots, cell, min_dot)
     P, depth = P[keep], depth[keep]
     order = np.argsort(-depth, kind="stable")
     return Spheres(P[order], depth[order])
