@@ -154,7 +154,7 @@ def medial_samples(
         X = (lo_all[nodes][:, None, :] + grid[None] * tol).reshape(-1, 3)
         # A point on a low face is evaluated in the cell below it (split planes go down), where the
         # interpolant is at least the smallest corner value: skip the cells that cannot be deep enough.
-        cell = field._locate(X)
+        cell = field.locate(X)
         idx = np.flatnonzero(cmin[cell] < -min_depth)
         c = cell[idx]
         d = -trilinear_value(corners[c], (X[idx] - lo_all[c]) / size_all[c][:, None])
@@ -180,7 +180,7 @@ def medial_samples(
         slots = [tau for tau in range(8) if tau & ~sigma == 0]
         cell = {0: owner[rows]}
         for tau in slots[1:]:
-            cell[tau] = field._locate(p + eps * _SIGNS[7 - tau])
+            cell[tau] = field.locate(p + eps * _SIGNS[7 - tau])
         keep[rows] = _disagree(field, p, eps, sigma, slots, cell, min_dot)
     P, depth = P[keep], depth[keep]
     order = np.argsort(-depth, kind="stable")
