@@ -1,0 +1,615 @@
+"""Discrete embedding: candidate sites, best-first A* / beam search over partial embeddings, path splitting.
+
+The search runs on the CPU in Python; every batch of candidate scores is one call of the jitted
+kernel :func:`rigjax.penalties.score_candidates`.
+
+Heuristic. Joints are placed in index order (parents first). A partial embedding with joints
+``0..m-1`` placed has cost ``g`` = the sum of the incremental penalties so far, and
+``h = sum_{j >= m} hmin[j, site(parent j)]`` if the parent is placed, else ``hfloor[j]``, where
+``hmin[j, b]`` is the best penalty of joint j over its candidates with *only its parent* placed at
+sphere b, and ``hfloor[j] = min_b hmin[j, b]``. Every penalty term is non-negative and can only grow
+when more joints are placed (more siblings, partners, taken spheres, disjoint pairs), and a
+candidate rejected with fewer joints placed is rejected with more, so ``h`` never exceeds the true
+remaining cost of any completion within the budget: it is admissible. Pinocchio's heuristic uses
+the same per-joint minimum but evaluated with the whole partial embedding (tighter, and also
+admissible by the same monotonicity argument) and omits the joints whose parent is not placed.
+Any admissible heuristic makes the unbounded best-first search return an embedding of minimum total
+penalty ("exact" = minimum of :func:`score_embedding` over all embeddings with candidate sites and
+total below the budget); ties may be broken differently than Pinocchio's.
+
+Beam. ``beam_width = W > 0`` runs a layered beam search instead: depth by depth, the W partial
+embeddings of lowest ``g + h`` are extended by every candidate of the next joint in one kernel
+call, and the best complete one wins. If the beam dropped states and found nothing, the exact
+search runs (``report["fallback"]``).
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import time
+from dataclasses import dataclass
+
+import jax.numpy as jnp
+import numpy as np
+
+from . import penalties as P
+from ._config import stage_params
+from .errors import EmbeddingError, SkeletonError
+
+# ----------------------------------------------------------------------------------------------
+# Candidate sites
+
+
+def limb_vertices(graph) -> np.ndarray:
+    """(n,) bool: extremity spheres (Pinocchio's ``limbVerts``).
+
+    Sphere i qualifies if, approached from some neighbour e1, no neighbour e2 with
+    ``r_i <= 2 r_e2`` continues straight on: ``dir(e2 - i) . dir(i - e1) > 0.8``.
+    """
+    n = graph.n
+    E = np.asarray(graph.edges, dtype=np.int64).reshape(-1, 2)
+    if n == 0 or len(E) == 0:
+        return np.zeros(n, dtype=bool)
+    src = np.concatenate([E[:, 0], E[:, 1]])
+    dst = np.concatenate([E[:, 1], E[:, 0]])
+    order = np.lexsort((dst, src))
+    src, dst = src[order], dst[order]
+    slot = np.arange(len(src)) - np.searchsorted(src, src)
+    D = int(slot.max()) + 1
+    u = np.zeros((n, D, 3))
+    mask = np.zeros((n, D), dtype=bool)
+    big = np.zeros((n, D), dtype=bool)
+    d = graph.centres[dst] - graph.centres[src]
+    dn = np.linalg.norm(d, axis=1)
+    u[src, slot] = d / np.where(dn > 0, dn, 1.0)[:, None]  # dir(e - i)
+    mask[src, slot] = True
+    big[src, slot] = graph.radii[src] <= 2.0 * graph.radii[dst]
+    # cos[i, a, b] = dir(e2_b - i) . dir(i - e1_a) = -u_a . u_b
+    cos = -np.einsum("iak,ibk->iab", u, u)
+    cont = (cos > 0.8) & (big & mask)[:, None, :]
+    return np.any(mask & ~cont.any(axis=2), axis=1)
+
+
+def fat_vertices(graph, count: int = 50) -> np.ndarray:
+    """(n,) bool: the ``count`` largest spheres, ties included (all if fewer)."""
+    n = graph.n
+    if n <= count:
+        return np.ones(n, dtype=bool)
+    cutoff = np.sort(graph.radii)[n - count]
+    return graph.radii >= cutoff
+
+
+def _parse_hint(graph, name, value) -> np.ndarray:
+    try:
+        if len(value) == 2 and np.ndim(value[0]) == 1:
+            point, radius = np.asarray(value[0], dtype=np.float64), float(value[1])
+        else:
+            point, radius = np.asarray(value, dtype=np.float64), None
+    except (TypeError, ValueError):
+        point = None
+    if point is None or point.shape != (3,) or not np.all(np.isfinite(point)):
+        raise EmbeddingError(
+            f"hint for {name!r} must be (x, y, z) or ((x, y, z), radius), got {value!r}", joint=name
+        )
+    d = np.linalg.norm(graph.centres - point, axis=1)
+    if radius is not None:
+        inside = np.flatnonzero(d <= radius)
+        if len(inside):
+            return inside.astype(np.int64)
+    return np.asarray([int(np.argmin(d))], dtype=np.int64)
+
+
+def candidate_sites(graph, reduced, params: dict | None = None, hints: dict | None = None) -> tuple:
+    """Candidate spheres of each reduced joint (Pinocchio's ``computePossibilities``).
+
+    Fat joints: the ``fat_count`` largest spheres; else leaves: extremity spheres; else all spheres.
+    ``hints`` maps full-skeleton joint names (that are reduced joints) to ``(x, y, z)`` (the
+    nearest sphere) or ``((x, y, z), radius)`` (the spheres within radius of the point, or the
+    nearest if none is): it replaces that joint's candidates. Returns a tuple of C int64 arrays.
+    """
+    p = stage_params("embedding")
+    p.update(params or {})
+    fat = np.flatnonzero(fat_vertices(graph, int(p["fat_count"])))
+    limb = np.flatnonzero(limb_vertices(graph))
+    every = np.arange(graph.n)
+    leaf = reduced.is_leaf
+    out = []
+    for c in range(reduced.n_joints):
+        out.append(fat if reduced.c_fat[c] else limb if leaf[c] else every)
+    full = reduced.full
+    for name, value in (hints or {}).items():
+        f = full.index(name)  # SkeletonError for an unknown name
+        c = reduced.f_to_c[f]
+        if c < 0:
+            kept = ", ".join(full.names[x] for x in reduced.c_to_f)
+            raise SkeletonError(
+                f"cannot hint {name!r}: it is removed from the reduced skeleton (degree 2); "
+                f"hint one of {kept}"
+            )
+        out[c] = _parse_hint(graph, name, value)
+    return tuple(np.asarray(x, dtype=np.int64) for x in out)
+
+
+# ----------------------------------------------------------------------------------------------
+# Path splitting
+
+
+def _point_at(pts: np.ndarray, arc: np.ndarray, s: float) -> np.ndarray:
+    k = int(np.searchsorted(arc, s, side="left"))
+    if k <= 0:
+        return pts[0].copy()
+    if k >= len(arc):
+        return pts[-1].copy()
+    seg = arc[k] - arc[k - 1]
+    lam = 1.0 if seg <= 0 else (s - arc[k - 1]) / seg
+    return pts[k - 1] + lam * (pts[k] - pts[k - 1])
+
+
+def split_paths(graph, reduced, sites) -> np.ndarray:
+    """(J, 3) full-skeleton joints (normalized) from reduced-joint sites (C,).
+
+    Reduced joints sit at their sphere centres; the removed joints of each chain lie along the
+    graph path from the parent's sphere at arc length ``(sum of fractions from the parent) *
+    path length``.
+    """
+    sites = np.asarray(sites, dtype=np.int64)
+    full = reduced.full
+    out = np.zeros((full.n_joints, 3))
+    X = graph.centres
+    for c, f in enumerate(reduced.c_to_f):
+        out[f] = X[sites[c]]
+    for c in range(1, reduced.n_joints):
+        chain = P.chain_top_down(reduced, c)
+        if len(chain) < 2:
+            continue
+        q, s = int(sites[reduced.c_parent[c]]), int(sites[c])
+        path = graph.path(q, s)
+        if not path:
+            raise EmbeddingError(
+                f"no graph path between the spheres of {full.names[reduced.c_to_f[c]]!r} and its parent",
+                joint=full.names[reduced.c_to_f[c]],
+            )
+        pts = X[path]
+        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+        acc = 0.0
+        for fj in chain[:-1]:
+            acc += reduced.fraction[fj]
+            out[fj] = _point_at(pts, arc, acc * arc[-1])
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# The problem: padded arrays, candidates, the single-joint table, counted kernel calls
+
+
+class _Problem:
+    """Padded graph/skeleton arrays, candidates, weights; counts kernel calls and compile time."""
+
+    def __init__(self, graph, reduced, weights=None, params=None, hints=None, cands=None):
+        self.graph, self.reduced = graph, reduced
+        self.params = stage_params("embedding")
+        self.params.update(params or {})
+        w = P.default_weights() if weights is None else np.asarray(weights, dtype=np.float64)
+        if w.shape != (9,) or not np.all(np.isfinite(w)) or np.any(w < 0):
+            raise ValueError(f"weights must be 9 finite non-negative numbers, got {w!r}")
+        self.w = w
+        self.weights = jnp.asarray(w)
+        self.ga = P.graph_arrays(graph)
+        self.sa = P.skel_arrays(reduced)
+        self.pp = P.penalty_params(self.params)
+        self.C = reduced.n_joints
+        self.parent = np.asarray(reduced.c_parent)
+        self.cands = cands if cands is not None else candidate_sites(graph, reduced, self.params, hints)
+        self.budget = float(self.params["budget"])
+        self.reject = float(self.params["reject_value"])
+        self.cap = float(self.params["single_term_cap"])
+        self.nomatch = float(self.params["nomatch"])
+        self.stats = dict(kernel_calls=0, scored=0, compile_seconds=0.0, kernel_seconds=0.0)
+
+    def name(self, c: int) -> str:
+        return self.reduced.full.names[self.reduced.c_to_f[c]]
+
+    def _call(self, fn, *args, **kw):
+        before = P.kernel_cache_size()
+        t0 = time.perf_counter()
+        out = fn(self.ga, self.sa, self.pp, self.weights, *(jnp.asarray(a) for a in args), **kw)
+        out = tuple(np.asarray(o) for o in out) if isinstance(out, tuple) else np.asarray(out)
+        dt = time.perf_counter() - t0
+        self.stats["compile_seconds" if P.kernel_cache_size() > before else "kernel_seconds"] += dt
+        self.stats["kernel_calls"] += 1
+        return out
+
+    # -- single-joint table -------------------------------------------------------------------
+
+    def build_table(self, chunk: int = 4096):
+        """Score every (joint j >= 1, candidate k, parent candidate q) with the single-joint kernel.
+
+        Sets ``stat[j]`` (K_j, Kq_j) the weighted single-joint total (inf if rejected), ``rest[j]``
+        and ``gdp[j]`` its parts (see :data:`rigjax.penalties.static_table`), ``qidx[j]`` (n,) the
+        parent-candidate index of each sphere (-1 if none), ``hmin`` (C, n) the best total over
+        k (inf where the sphere is no parent candidate) and ``hfloor`` (C,) its minimum."""
+        C, n = self.C, self.graph.n
+        X, R, D = self.graph.centres, self.graph.radii, self.graph.dist
+        play = float(self.params["dist_play_factor"])
+        pos = np.asarray(self.reduced.c_positions)
+        jj, bb, cc, feas = [], [], [], {}
+        for j in range(1, C):
+            cj, cq = self.cands[j], self.cands[self.parent[j]]
+            # Cheap hard rejections first (no path, path too short, parent direction dot < 0):
+            # only the survivors go through the kernel.
+            g = D[np.ix_(cj, cq)]
+            ok = np.isfinite(g) & (
+                g + play * (R[cj][:, None] + R[cq][None, :]) >= 0.5 * self.reduced.c_length[j]
+            )
+            d = X[cj][:, None, :] - X[cq][None, :, :]
+            t = pos[j] - pos[self.parent[j]]
+            ok &= ~((d @ t < 0) & (np.linalg.norm(d, axis=-1) > 0) & (np.linalg.norm(t) > 0))
+            k, q = np.nonzero(ok)
+            feas[j] = (k, q)
+            jj.append(np.full(len(k), j, np.int32))
+            bb.append(cq[q].astype(np.int32))
+            cc.append(cj[k].astype(np.int32))
+        jj, bb, cc = (np.concatenate(x) if x else np.zeros(0, np.int32) for x in (jj, bb, cc))
+        rest = np.empty(len(jj))
+        gdp = np.empty(len(jj))
+        for s in range(0, len(jj), chunk):
+            e = min(s + chunk, len(jj))
+            size = P.bucket(e - s, 256)
+            args = [
+                np.pad(x[s:e], (0, size - (e - s)), constant_values=v)
+                for x, v in ((jj, 1), (bb, 0), (cc, -1))
+            ]
+            r, g = self._call(P.static_table, *args)
+            rest[s:e], gdp[s:e] = r[: e - s], g[: e - s]
+            self.stats["scored"] += e - s
+        wgd = self.w[1] * gdp
+        stat = np.where((gdp < self.nomatch) & (wgd <= self.cap), rest + wgd, np.inf)
+        self.rest, self.gdp, self.stat, self.qidx = {}, {}, {}, {}
+        self.hmin = np.full((C, n), np.inf)
+        off = 0
+        for j in range(1, C):
+            k, q = feas[j]
+            cq = self.cands[self.parent[j]]
+            shape = (len(self.cands[j]), len(cq))
+            sl = slice(off, off + len(k))
+            off += len(k)
+            for name, src, fill in (
+                ("rest", rest, np.inf),
+                ("gdp", gdp, self.nomatch),
+                ("stat", stat, np.inf),
+            ):
+                a = np.full(shape, fill)
+                a[k, q] = src[sl]
+                getattr(self, name)[j] = a
+            self.qidx[j] = np.full(n, -1, np.int64)
+            self.qidx[j][cq] = np.arange(len(cq))
+            self.hmin[j, cq] = self.stat[j].min(axis=0)
+        self.hfloor = np.zeros(C)
+        for j in range(1, C):
+            self.hfloor[j] = self.hmin[j][self.cands[self.parent[j]]].min()
+
+    def h_after(self, m: int, sites: np.ndarray) -> np.ndarray:
+        """(R, K_m): heuristic after placing joint m at each candidate in states ``sites`` (R, C)."""
+        R, K = len(sites), len(self.cands[m])
+        h = np.zeros((R, K))
+        for j in range(m + 1, self.C):
+            pj = self.parent[j]
+            if pj < m:
+                h += self.hmin[j, sites[:, pj]][:, None]
+            elif pj == m:
+                h += self.hmin[j, self.cands[m]][None, :]
+            else:
+                h += self.hfloor[j]
+        return h
+
+    def roots(self):
+        """States with only the root placed: (sites (R, C), pen (R,), f (R,)), f < budget."""
+        root = self.cands[0]
+        sites = np.full((len(root), self.C), -1, dtype=np.int32)
+        sites[:, 0] = root
+        f = np.zeros(len(root))
+        for j in range(1, self.C):
+            f += self.hmin[j, root] if self.parent[j] == 0 else self.hfloor[j]
+        keep = f < self.budget
+        return sites[keep], np.zeros(int(keep.sum())), f[keep]
+
+    # -- expansion ----------------------------------------------------------------------------
+
+    def expand(self, sites: np.ndarray, pens: np.ndarray, depth: np.ndarray, bound: float, chunk: int = 4096):
+        """Children of states ``sites`` (R, C) with ``depth[r]`` joints placed, f < ``bound``.
+
+        Returns (sites (R', C), pen (R',), f (R',), depth (R',)); one kernel call per ``chunk``
+        pairs. Candidates whose single-joint lower bound already reaches ``bound`` are not scored."""
+        groups = []
+        pj_r, pj_k, pj_m, pj_lb = [], [], [], []
+        for m in np.unique(depth):
+            m = int(m)
+            rows = np.flatnonzero(depth == m)
+            st = sites[rows]
+            q = self.qidx[m][st[:, self.parent[m]]]
+            stat = self.stat[m][:, q].T  # (R, K)
+            h = self.h_after(m, st)
+            lb = pens[rows][:, None] + stat + h
+            r, k = np.nonzero(lb < bound)
+            groups.append((m, rows, h))
+            pj_r.append(rows[r])
+            pj_k.append(k)
+            pj_m.append(np.full(len(r), m))
+            pj_lb.append(h[r, k])
+        r = np.concatenate(pj_r)
+        k = np.concatenate(pj_k)
+        m = np.concatenate(pj_m).astype(np.int32)
+        h = np.concatenate(pj_lb)
+        if len(r) == 0:
+            return np.zeros((0, self.C), np.int32), np.zeros(0), np.zeros(0), np.zeros(0, np.int32)
+        cand = np.empty(len(r), np.int32)
+        rest = np.empty(len(r))
+        gdp = np.empty(len(r))
+        for mm in np.unique(m):
+            sel = m == mm
+            q = self.qidx[mm][sites[r[sel], self.parent[mm]]]
+            cand[sel] = self.cands[mm][k[sel]]
+            rest[sel] = self.rest[mm][k[sel], q]
+            gdp[sel] = self.gdp[mm][k[sel], q]
+        total = np.empty(len(r))
+        for s in range(0, len(r), chunk):
+            e = min(s + chunk, len(r))
+            rows_used, sidx = np.unique(r[s:e], return_inverse=True)
+            Bp = P.bucket(len(rows_used), 8)
+            states = np.full((Bp, self.C), -1, np.int32)
+            states[: len(rows_used)] = sites[rows_used]
+            size = P.bucket(e - s, 256)
+            pad = size - (e - s)
+
+            def padded(x, fill, dtype, s=s, e=e, pad=pad):
+                return np.concatenate([x[s:e], np.full(pad, fill)]).astype(dtype)
+
+            out = self._call(
+                P.score_pairs,
+                states,
+                np.concatenate([sidx, np.zeros(pad, np.int64)]).astype(np.int32),
+                padded(m, 1, np.int32),
+                padded(cand, -1, np.int32),
+                padded(rest, np.inf, np.float64),
+                padded(gdp, 0.0, np.float64),
+            )
+            total[s:e] = out[: e - s]
+            self.stats["scored"] += e - s
+        pen = pens[r] + total
+        ok = (total < self.reject) & (pen < self.budget)
+        f = pen + h
+        ok &= f < bound
+        child = sites[r[ok]].copy()
+        child[np.arange(int(ok.sum())), m[ok]] = cand[ok]
+        return child, pen[ok], f[ok], m[ok] + 1
+
+
+# ----------------------------------------------------------------------------------------------
+# Searches
+
+
+@dataclass
+class _Result:
+    sites: np.ndarray | None = None
+    penalty: float = math.inf
+    expanded: int = 0
+    dropped: int = 0
+    deepest: int = 0
+    deepest_penalty: float = math.inf
+
+    def reach(self, depth: np.ndarray, pen: np.ndarray):
+        if len(depth) == 0:
+            return
+        d = int(depth.max())
+        best = float(pen[depth == d].min())
+        if d > self.deepest:
+            self.deepest, self.deepest_penalty = d, best
+        elif d == self.deepest:
+            self.deepest_penalty = min(self.deepest_penalty, best)
+
+
+def _beam(pb: _Problem, width: int) -> _Result:
+    """Layered beam search: keep the ``width`` lowest-f states per depth; best complete one wins."""
+    C = pb.C
+    res = _Result()
+    sites, pens, fs = pb.roots()
+    res.reach(np.ones(len(sites), np.int32), pens)
+    for m in range(1, C):
+        if len(sites) == 0:
+            return res
+        if len(sites) > width:
+            keep = np.argsort(fs, kind="stable")[:width]
+            res.dropped += len(sites) - width
+            sites, pens, fs = sites[keep], pens[keep], fs[keep]
+        res.expanded += len(sites)
+        sites, pens, fs, depth = pb.expand(sites, pens, np.full(len(sites), m, np.int32), pb.budget)
+        res.reach(depth, pens)
+    if len(sites):
+        b = int(np.argmin(pens))
+        res.sites, res.penalty = sites[b], float(pens[b])
+    return res
+
+
+def _astar(pb: _Problem, pop: int, incumbent: _Result | None = None) -> _Result:
+    """Exact best-first branch and bound: states in f order, children kept only if f < the best
+    complete penalty found so far (initially the incumbent's, else the budget). Returns the best
+    complete embedding: nothing left in the frontier can beat it."""
+    C = pb.C
+    res = _Result()
+    bound = pb.budget
+    if incumbent is not None and incumbent.sites is not None:
+        res.sites, res.penalty = incumbent.sites, incumbent.penalty
+        bound = incumbent.penalty
+    heap: list = []
+    seq = 0
+
+    def push(sites, pens, fs, depth):
+        nonlocal seq
+        for s, g, f, d in zip(sites, pens.tolist(), fs.tolist(), depth.tolist()):
+            heap.append((f, seq, g, d, s))
+            seq += 1
+
+    sites, pens, fs = pb.roots()
+    keep = fs < bound
+    push(sites[keep], pens[keep], fs[keep], np.ones(int(keep.sum()), np.int32))
+    res.reach(np.ones(len(sites), np.int32), pens)
+    heapq.heapify(heap)
+    while heap and heap[0][0] < bound:
+        batch = []
+        while heap and len(batch) < pop and heap[0][0] < bound:
+            batch.append(heapq.heappop(heap))
+        res.expanded += len(batch)
+        sites = np.stack([it[4] for it in batch])
+        pens = np.asarray([it[2] for it in batch])
+        depth = np.asarray([it[3] for it in batch], dtype=np.int32)
+        cs, cp, cf, cd = pb.expand(sites, pens, depth, bound)
+        res.reach(cd, cp)
+        done = cd == C
+        if done.any():
+            b = int(np.argmin(np.where(done, cp, np.inf)))
+            if cp[b] < bound:
+                res.sites, res.penalty, bound = cs[b], float(cp[b]), float(cp[b])
+        live = ~done & (cf < bound)
+        for s, g, f, d in zip(cs[live], cp[live].tolist(), cf[live].tolist(), cd[live].tolist()):
+            heapq.heappush(heap, (f, seq, g, d, s))
+            seq += 1
+    return res
+
+
+# ----------------------------------------------------------------------------------------------
+# Public API
+
+
+@dataclass(frozen=True, eq=False)
+class Embedding:
+    """A discrete embedding.
+
+    Attributes
+    ----------
+    sites : (C,) int64, sphere index of each reduced joint.
+    joints : (J, 3) float64, full-skeleton joints after :func:`split_paths` (normalized units).
+    penalty : float, weighted total discrete penalty.
+    basis : (9,) float64, unweighted sums of the nine basis penalties (order of
+        :data:`rigjax.penalties.BASIS_NAMES`).
+    report : dict, search statistics (expanded, scored, kernel_calls, search_seconds,
+        compile_seconds, table_seconds, beam_width, beam_exhausted, dropped, fallback, ...).
+    """
+
+    sites: np.ndarray
+    joints: np.ndarray
+    penalty: float
+    basis: np.ndarray
+    report: dict
+
+
+def _score_sites(pb: _Problem, sites):
+    """(total, basis (9,), per-joint totals (C-1,)) of a complete embedding, full kernel."""
+    sites = np.asarray(sites)
+    C = pb.C
+    if sites.shape != (C,) or np.any(sites < 0) or np.any(sites >= pb.graph.n):
+        raise ValueError(f"sites must be {C} sphere indices in [0, {pb.graph.n}), got {sites!r}")
+    if C == 1:
+        return 0.0, np.zeros(9), np.zeros(0)
+    B = P.bucket(C - 1, 8)
+    joint = np.zeros(B, np.int32)
+    joint[: C - 1] = np.arange(1, C)
+    match = np.full((B, C), -1, np.int32)
+    cand = np.full((B, 1), -1, np.int32)
+    for j in range(1, C):
+        match[j - 1, :j] = sites[:j]
+        cand[j - 1, 0] = sites[j]
+    total, basis = pb._call(P.score_candidates, joint, match, cand)
+    per = total[: C - 1, 0]
+    return float(per.sum()), basis[: C - 1, 0].sum(axis=0), per
+
+
+def score_embedding(graph, reduced, sites, weights=None, params=None) -> tuple[float, np.ndarray]:
+    """Penalty of a complete embedding ``sites`` (C,): ``(total, basis (9,))``.
+
+    ``total`` is the sum over joints 1..C-1 of the incremental penalty given the joints before it
+    (a rejected joint contributes ``reject_value`` = 2); ``basis`` the unweighted sums. The
+    embedding fits iff ``total < budget`` and no joint was rejected. Any sites may be given (not
+    only candidate spheres), e.g. a ground truth for weight learning.
+    """
+    pb = _Problem(graph, reduced, weights, params, cands=())
+    total, basis, _ = _score_sites(pb, sites)
+    return total, basis
+
+
+def discrete_embed(graph, reduced, weights=None, *, beam_width=None, hints=None, params=None) -> Embedding:
+    """Embed the reduced skeleton into the sphere graph (Pinocchio's ``discreteEmbed``).
+
+    Parameters
+    ----------
+    graph : rigjax.graph.Graph (normalized units).
+    reduced : rigjax.skeleton.ReducedSkeleton.
+    weights : (9,) discrete weights, default ``configs/penalties/pinocchio2007.toml``.
+    beam_width : int, 0 = exact search; default ``[embedding] beam_width``.
+    hints : dict joint name -> (x, y, z) or ((x, y, z), radius), see :func:`candidate_sites`.
+    params : dict overriding ``[embedding]`` of ``configs/stages.toml``.
+
+    Raises :class:`rigjax.errors.EmbeddingError` (``joint``, ``best_penalty``) when nothing fits.
+    """
+    t_start = time.perf_counter()
+    pb = _Problem(graph, reduced, weights, params, hints)
+    if beam_width is None:
+        beam_width = int(pb.params.get("beam_width", 0) or 0)
+    beam_width = int(beam_width or 0)
+    pop = int(pb.params.get("pop_batch", 32))
+    seed = int(pb.params.get("exact_seed_beam", 16))
+    for c, cs in enumerate(pb.cands):
+        if len(cs) == 0:
+            raise EmbeddingError(
+                f"no candidate sphere for joint {pb.name(c)!r}", joint=pb.name(c), best_penalty=0.0
+            )
+    t0 = time.perf_counter()
+    pb.build_table()
+    t_table = time.perf_counter() - t0
+    fallback = False
+    if beam_width > 0:
+        res = _beam(pb, beam_width)
+        if res.sites is None and res.dropped:
+            fallback = True
+            res2 = _astar(pb, pop)
+            res2.dropped, res2.expanded = res.dropped, res.expanded + res2.expanded
+            res = res2
+    else:
+        first = _beam(pb, seed) if seed > 0 else None
+        res = _astar(pb, pop, first)
+        if first is not None:
+            res.expanded += first.expanded
+            if first.deepest > res.deepest:
+                res.deepest, res.deepest_penalty = first.deepest, first.deepest_penalty
+    if res.sites is None:
+        if res.deepest <= 1:
+            j = int(np.argmax(pb.hfloor)) if pb.C > 1 else 0
+            best = 0.0
+        else:
+            j, best = res.deepest, res.deepest_penalty
+        raise EmbeddingError(
+            f"no embedding fits the budget {pb.budget:g}: joint {pb.name(j)!r} could not be placed "
+            f"(best partial penalty {best:.4g})",
+            joint=pb.name(j),
+            best_penalty=float(best),
+        )
+    sites = np.asarray(res.sites, dtype=np.int64)
+    t_search = time.perf_counter() - t_start
+    _, basis, _ = _score_sites(pb, sites)
+    joints = split_paths(graph, reduced, sites)
+    report = dict(
+        expanded=res.expanded,
+        scored=pb.stats["scored"],
+        kernel_calls=pb.stats["kernel_calls"],
+        search_seconds=t_search - pb.stats["compile_seconds"],
+        compile_seconds=pb.stats["compile_seconds"],
+        kernel_seconds=pb.stats["kernel_seconds"],
+        table_seconds=t_table,
+        beam_width=beam_width,
+        beam_exhausted=bool(res.dropped > 0),
+        dropped=int(res.dropped),
+        fallback=fallback,
+        n_spheres=graph.n,
+        candidates=tuple(len(c) for c in pb.cands),
+    )
+    return Embedding(sites=sites, joints=joints, penalty=float(res.penalty), basis=basis, report=report)
