@@ -129,10 +129,11 @@ def medial_samples(
     Notes
     -----
     A grid point lies on its leaf's low faces; its 8 offset points fall in at most 2^k cells, k = the
-    number of coordinates on a low face (an off-face coordinate is always > 7e-6 from any cell
-    boundary, more than the offset). The gradient is evaluated once per such cell, at the offset
-    point with the + sign in the off-face coordinates; the other offset points of the same cell differ
-    by O(1e-6) in position, so the smallest cosine is the original's up to that.
+    number of coordinates on a low face, as long as the other coordinates are further than the offset
+    from every cell boundary (with the default tolerance they are always > 7e-6 away; points where
+    that fails are tested offset by offset). Each cell is located once, one gradient per cell bounds
+    the others by the cell's second derivatives, and only undecided points get all 8 gradients: the
+    result is the point-by-point definition's (the tests check it against brute force).
     """
     tol = float(stage_params("field", params)["tolerance"] if tolerance is None else tolerance)
     mp = stage_params("medial", params)
@@ -172,6 +173,12 @@ def medial_samples(
     # with sign -1), so each slot is located once.
     mask = on @ np.array([1, 2, 4])
     keep = np.zeros(len(P), dtype=bool)
+    R = float(1 << field.depth)  # every cell boundary is a multiple of 1 / R
+    near = np.abs(P * R - np.round(P * R)) <= eps * R * (1 + 1e-9)
+    odd = np.flatnonzero((near & ~on).any(axis=1))
+    if len(odd):
+        keep[odd] = _min_dot(field, P[odd], eps) <= min_dot
+        mask[odd] = 0
     for sigma in range(1, 8):
         rows = np.flatnonzero(mask == sigma)
         if len(rows) == 0:
@@ -183,6 +190,10 @@ def medial_samples(
             cell[tau] = field.locate(p + eps * _SIGNS[7 - tau])
         keep[rows] = _disagree(field, p, eps, sigma, slots, cell, min_dot)
     P, depth = P[keep], depth[keep]
+    # A point on the faces of two leaves (possible when the step divides the cell sizes) counts once.
+    _, first = np.unique(P, axis=0, return_index=True)
+    first = np.sort(first)
+    P, depth = P[first], depth[first]
     order = np.argsort(-depth, kind="stable")
     return Spheres(P[order], depth[order])
 

@@ -86,11 +86,20 @@ def _naive_medial(field, tol):
     return P[keep], d[keep]
 
 
-@pytest.mark.parametrize("name", ["capsule", "sphere", pytest.param("box", marks=pytest.mark.slow)])
-def test_medial_samples_brute_force(name):
+@pytest.mark.parametrize(
+    "name, tol",
+    [
+        ("capsule", TOL),
+        ("sphere", TOL),
+        ("capsule", 1 / 256),
+        pytest.param("box", TOL, marks=pytest.mark.slow),
+    ],
+)
+def test_medial_samples_brute_force(name, tol):
+    # tol = 1/256 puts grid points on cell boundaries in every coordinate (the offset-by-offset path).
     field = _shape_disc(name).field
-    med = medial_samples(field)
-    P, d = _naive_medial(field, TOL)
+    med = medial_samples(field, tolerance=tol)
+    P, d = _naive_medial(field, tol)
     assert len(med) == len(P) > 0
     order = np.lexsort(P.T)
     mine = np.lexsort(med.centres.T)
