@@ -114,7 +114,7 @@ def medial_samples(
     For each octree leaf (centre c, half diagonal h) whose gradients at c + h (+-1, +-1, +-1) disagree
     (smallest pairwise cosine <= ``min_dot``), a grid of step ``tolerance`` on the three faces through
     the leaf's low corner is tested: a point p is kept if its depth -d(p) > ``min_depth_factor`` *
-    tolerance and the gradients at p + tolerance/1000 (+-1, +-1, +-1) disagree.
+    tolerance and the gradients at p + ``offset_factor`` * tolerance (+-1, +-1, +-1) disagree.
 
     Parameters
     ----------
@@ -139,7 +139,7 @@ def medial_samples(
     mp = stage_params("medial", params)
     min_depth = float(mp["min_depth_factor"]) * tol
     min_dot = float(mp["min_dot"])
-    eps = tol * 0.001
+    eps = tol * float(mp["offset_factor"])
     lo_all, size_all, _, corners = field._np()
     cmin = corners.min(axis=1)
     leaf = field.leaf_nodes()

@@ -82,7 +82,7 @@ def _naive_medial(field, tol):
     P = np.unique(np.concatenate(pts), axis=0)
     d = -field.value(P)
     P, d = P[d > mp["min_depth_factor"] * tol], d[d > mp["min_depth_factor"] * tol]
-    keep = _min_dot(field, P, tol * 0.001) <= mp["min_dot"]
+    keep = _min_dot(field, P, tol * mp["offset_factor"]) <= mp["min_dot"]
     return P[keep], d[keep]
 
 
