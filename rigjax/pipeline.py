@@ -204,9 +204,10 @@ def rig(
     verbose : print stage timings on stderr.
     """
     stages = _Stages(verbose)
+    # The cheap inputs are checked before the mesh is read.
     weights, overrides = load_options(config)
-    m = mesh if isinstance(mesh, Mesh) else stages.run("load", load_mesh, mesh)
     skel = load_skeleton(skeleton)
+    m = mesh if isinstance(mesh, Mesh) else stages.run("load", load_mesh, mesh)
     report: dict[str, Any] = {
         "source": str(Path(m.source).resolve()) if Path(m.source).is_file() else m.source,
         "skeleton": skel.name,
