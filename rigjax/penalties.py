@@ -34,6 +34,7 @@ walked on the shortest-path tree of the *parent* sphere (``predecessors[parent]`
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -113,18 +114,18 @@ def penalty_params(params: dict | None = None) -> PenaltyParams:
     """:class:`PenaltyParams` from ``[embedding]`` of ``configs/stages.toml`` updated by ``params``."""
     p = stage_params("embedding")
     p.update(params or {})
-    return PenaltyParams(
-        play=jnp.asarray(float(p["dist_play_factor"])),
-        double_min_radius=jnp.asarray(float(p["double_min_radius"])),
-        nomatch=jnp.asarray(float(p["nomatch"])),
-        reject=jnp.asarray(float(p["reject_value"])),
-        cap=jnp.asarray(float(p["single_term_cap"])),
-    )
+    keys = ("dist_play_factor", "double_min_radius", "nomatch", "reject_value", "single_term_cap")
+    return jax.device_put(PenaltyParams(*(np.float64(p[k]) for k in keys)))
+
+
+@functools.cache
+def _default_weights() -> tuple:
+    return tuple(penalty_weights()["discrete"])
 
 
 def default_weights() -> np.ndarray:
-    """(9,) discrete weights of ``configs/penalties/pinocchio2007.toml``."""
-    return np.asarray(penalty_weights()["discrete"], dtype=np.float64)
+    """(9,) discrete weights of ``configs/penalties/pinocchio2007.toml`` (read once)."""
+    return np.asarray(_default_weights(), dtype=np.float64)
 
 
 def graph_arrays(graph, n_pad: int | None = None, d_pad: int | None = None) -> GraphArrays:
@@ -132,7 +133,7 @@ def graph_arrays(graph, n_pad: int | None = None, d_pad: int | None = None) -> G
     n = graph.n
     N = n_pad or bucket(n, 32)
     deg = max((len(x) for x in graph.neighbours), default=0)
-    D = d_pad or bucket(deg, 4)
+    D = d_pad or bucket(deg, 16)
     if N < n or D < deg:
         raise ValueError(f"padding ({N}, {D}) smaller than the graph ({n} spheres, degree {deg})")
     centres = np.zeros((N, 3))
@@ -176,18 +177,10 @@ def graph_arrays(graph, n_pad: int | None = None, d_pad: int | None = None) -> G
     nbr_len[src, slot] = ln
     nbr_big[src, slot] = graph.radii[src] <= 2.0 * graph.radii[dst]
     foot_base = float(graph.centres[:, 1].min()) if n else 0.0
-    return GraphArrays(
-        jnp.asarray(centres),
-        jnp.asarray(radii),
-        jnp.asarray(dist),
-        jnp.asarray(pred, dtype=jnp.int32),
-        jnp.asarray(anc, dtype=jnp.int32),
-        jnp.asarray(levels, dtype=jnp.int32),
-        jnp.asarray(nbr_dir),
-        jnp.asarray(nbr_len),
-        jnp.asarray(nbr_big),
-        jnp.asarray(foot_base),
+    arrays = GraphArrays(
+        centres, radii, dist, pred, anc, np.int32(levels), nbr_dir, nbr_len, nbr_big, np.float64(foot_base)
     )
+    return jax.device_put(arrays)
 
 
 def chain_top_down(reduced, c: int) -> tuple[int, ...]:
@@ -224,18 +217,19 @@ def skel_arrays(reduced, s_pad: int | None = None) -> SkelArrays:
                 else:
                     y = par[y]
             lca[a, b] = x
-    return SkelArrays(
-        parent=jnp.asarray(np.asarray(par), dtype=jnp.int32),
-        sym=jnp.asarray(np.asarray(reduced.c_sym), dtype=jnp.int32),
-        feet=jnp.asarray(np.asarray(reduced.c_feet, dtype=bool)),
-        leaf=jnp.asarray(np.asarray(reduced.is_leaf, dtype=bool)),
-        length=jnp.asarray(np.asarray(reduced.c_length, dtype=np.float64)),
-        pos=jnp.asarray(np.asarray(reduced.c_positions, dtype=np.float64)),
-        sub_t=jnp.asarray(sub_t),
-        sub_mask=jnp.asarray(sub_mask),
-        cumfrac=jnp.asarray(cumfrac),
-        lca=jnp.asarray(lca),
+    arrays = SkelArrays(
+        parent=np.asarray(par, dtype=np.int32),
+        sym=np.asarray(reduced.c_sym, dtype=np.int32),
+        feet=np.asarray(reduced.c_feet, dtype=bool),
+        leaf=np.asarray(reduced.is_leaf, dtype=bool),
+        length=np.asarray(reduced.c_length, dtype=np.float64),
+        pos=np.asarray(reduced.c_positions, dtype=np.float64),
+        sub_t=sub_t,
+        sub_mask=sub_mask,
+        cumfrac=cumfrac,
+        lca=lca,
     )
+    return jax.device_put(arrays)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -206,6 +206,8 @@ class _Problem:
         self.cap = float(self.params["single_term_cap"])
         self.nomatch = float(self.params["nomatch"])
         self.stats = dict(kernel_calls=0, scored=0, compile_seconds=0.0, kernel_seconds=0.0)
+        self.chunk = int(self.params.get("kernel_chunk", 2048))
+        self.state_pad = P.bucket(int(self.params.get("state_pad", 32)), 8)
 
     def name(self, c: int) -> str:
         return self.reduced.full.names[self.reduced.c_to_f[c]]
@@ -213,7 +215,7 @@ class _Problem:
     def _call(self, fn, *args, **kw):
         before = P.kernel_cache_size()
         t0 = time.perf_counter()
-        out = fn(self.ga, self.sa, self.pp, self.weights, *(jnp.asarray(a) for a in args), **kw)
+        out = fn(self.ga, self.sa, self.pp, self.weights, *args, **kw)
         out = tuple(np.asarray(o) for o in out) if isinstance(out, tuple) else np.asarray(out)
         dt = time.perf_counter() - t0
         self.stats["compile_seconds" if P.kernel_cache_size() > before else "kernel_seconds"] += dt
@@ -222,7 +224,7 @@ class _Problem:
 
     # -- single-joint table -------------------------------------------------------------------
 
-    def build_table(self, chunk: int = 4096):
+    def build_table(self):
         """Score every (joint j >= 1, candidate k, parent candidate q) with the single-joint kernel.
 
         Sets ``stat[j]`` (K_j, Kq_j) the weighted single-joint total (inf if rejected), ``rest[j]``
@@ -253,9 +255,10 @@ class _Problem:
         jj, bb, cc = (np.concatenate(x) if x else np.zeros(0, np.int32) for x in (jj, bb, cc))
         rest = np.empty(len(jj))
         gdp = np.empty(len(jj))
+        chunk = self.chunk
         for s in range(0, len(jj), chunk):
             e = min(s + chunk, len(jj))
-            size = P.bucket(e - s, 256)
+            size = chunk
             args = [
                 np.pad(x[s:e], (0, size - (e - s)), constant_values=v)
                 for x, v in ((jj, 1), (bb, 0), (cc, -1))
@@ -316,12 +319,12 @@ class _Problem:
 
     # -- expansion ----------------------------------------------------------------------------
 
-    def expand(self, sites: np.ndarray, pens: np.ndarray, depth: np.ndarray, bound: float, chunk: int = 4096):
+    def expand(self, sites: np.ndarray, pens: np.ndarray, depth: np.ndarray, bound: float):
         """Children of states ``sites`` (R, C) with ``depth[r]`` joints placed, f < ``bound``.
 
         Returns (sites (R', C), pen (R',), f (R',), depth (R',)); one kernel call per ``chunk``
-        pairs. Candidates whose single-joint lower bound already reaches ``bound`` are not scored."""
-        groups = []
+        pairs from at most ``state_pad`` states. Candidates whose single-joint lower bound already
+        reaches ``bound`` are not scored."""
         pj_r, pj_k, pj_m, pj_lb = [], [], [], []
         for m in np.unique(depth):
             m = int(m)
@@ -332,15 +335,16 @@ class _Problem:
             h = self.h_after(m, st)
             lb = pens[rows][:, None] + stat + h
             r, k = np.nonzero(lb < bound)
-            groups.append((m, rows, h))
             pj_r.append(rows[r])
             pj_k.append(k)
             pj_m.append(np.full(len(r), m))
             pj_lb.append(h[r, k])
         r = np.concatenate(pj_r)
-        k = np.concatenate(pj_k)
-        m = np.concatenate(pj_m).astype(np.int32)
-        h = np.concatenate(pj_lb)
+        order = np.argsort(r, kind="stable")
+        r = r[order]
+        k = np.concatenate(pj_k)[order]
+        m = np.concatenate(pj_m).astype(np.int32)[order]
+        h = np.concatenate(pj_lb)[order]
         if len(r) == 0:
             return np.zeros((0, self.C), np.int32), np.zeros(0), np.zeros(0), np.zeros(0, np.int32)
         cand = np.empty(len(r), np.int32)
@@ -353,14 +357,20 @@ class _Problem:
             rest[sel] = self.rest[mm][k[sel], q]
             gdp[sel] = self.gdp[mm][k[sel], q]
         total = np.empty(len(r))
-        for s in range(0, len(r), chunk):
+        chunk, Bp = self.chunk, self.state_pad
+        starts = [0]  # chunks of at most `chunk` pairs drawn from at most `Bp` states (r sorted)
+        while starts[-1] < len(r):
+            s = starts[-1]
             e = min(s + chunk, len(r))
+            u = np.unique(r[s:e])
+            if len(u) > Bp:
+                e = int(np.searchsorted(r, u[Bp - 1], side="right"))
+            starts.append(e)
+        for s, e in zip(starts[:-1], starts[1:]):
             rows_used, sidx = np.unique(r[s:e], return_inverse=True)
-            Bp = P.bucket(len(rows_used), 8)
             states = np.full((Bp, self.C), -1, np.int32)
             states[: len(rows_used)] = sites[rows_used]
-            size = P.bucket(e - s, 256)
-            pad = size - (e - s)
+            pad = chunk - (e - s)
 
             def padded(x, fill, dtype, s=s, e=e, pad=pad):
                 return np.concatenate([x[s:e], np.full(pad, fill)]).astype(dtype)
@@ -558,6 +568,7 @@ def discrete_embed(graph, reduced, weights=None, *, beam_width=None, hints=None,
     beam_width = int(beam_width or 0)
     pop = int(pb.params.get("pop_batch", 32))
     seed = int(pb.params.get("exact_seed_beam", 16))
+    pb.state_pad = P.bucket(max(pb.state_pad, beam_width, pop, seed), 8)
     for c, cs in enumerate(pb.cands):
         if len(cs) == 0:
             raise EmbeddingError(

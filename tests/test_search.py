@@ -1,0 +1,346 @@
+"""Discrete search: candidate sites, path splitting, exactness against exhaustive enumeration,
+admissibility of the heuristic, beam vs exact, hints, failures, and the original's embeddings on
+the dev reference meshes."""
+
+import itertools
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import require_shared
+from test_penalties import W, random_graph, stick_graph, tiny_skeleton
+
+from rigjax import penalties as P
+from rigjax import search
+from rigjax.errors import EmbeddingError, SkeletonError
+from rigjax.graph import graph_from_edges
+from rigjax.skeleton import load_skeleton, reduce_skeleton
+
+HUMAN = reduce_skeleton(load_skeleton("human"))
+
+
+def reference(name):
+    ref = require_shared("reference", "pinocchio")
+    S = np.loadtxt(ref / f"{name}_spheres.txt")
+    E = np.loadtxt(ref / f"{name}_graph_edges.txt", dtype=int)
+    g = graph_from_edges(S[:, :3], S[:, 3], E)
+    c, f = {}, {}
+    for line in open(ref / f"{name}_discrete.txt"):
+        t = line.split()
+        if t and t[0] == "c":
+            c[int(t[1])] = int(t[2])
+        elif t and t[0] == "f":
+            f[int(t[1])] = [float(x) for x in t[2:5]]
+    log = open(ref / f"{name}_log.txt").read()
+    extrem = fat = residual = None
+    for line in log.splitlines():
+        if line.startswith("Extrem, fat verts"):
+            extrem, fat = (int(x) for x in line.split()[-2:])
+        if line.startswith("Found: residual"):
+            residual = float(line.split("=")[1])
+    sites = np.array([c[i] for i in sorted(c)])
+    joints = np.array([f[i] for i in sorted(f)])
+    return g, sites, joints, extrem, fat, residual
+
+
+# ----------------------------------------------------------------------------------------------
+# Candidate sites
+
+
+def limb_bruteforce(graph):
+    X, R = graph.centres, graph.radii
+    out = []
+    for i in range(graph.n):
+        ok = False
+        for e1 in graph.neighbours[i]:
+            cont = False
+            for e2 in graph.neighbours[i]:
+                if R[i] <= 2 * R[e2]:
+                    a = (X[e2] - X[i]) / np.linalg.norm(X[e2] - X[i])
+                    b = (X[i] - X[e1]) / np.linalg.norm(X[i] - X[e1])
+                    if a @ b > 0.8:
+                        cont = True
+            ok |= not cont
+        out.append(ok)
+    return np.array(out, dtype=bool)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_limb_vertices_bruteforce(seed):
+    g = random_graph(np.random.default_rng(seed), 40, extra=1.5)
+    np.testing.assert_array_equal(search.limb_vertices(g), limb_bruteforce(g))
+
+
+@pytest.mark.parametrize("name", ["test", "cheb", "Model1", "Model5", "Model7"])
+def test_candidate_counts_match_original_log(name):
+    g, _, _, extrem, fat, _ = reference(name)
+    limb = search.limb_vertices(g)
+    assert int(limb.sum()) == extrem
+    np.testing.assert_array_equal(limb, limb_bruteforce(g))
+    assert int(search.fat_vertices(g, 50).sum()) == fat
+    cands = search.candidate_sites(g, HUMAN)
+    names = [HUMAN.full.names[f] for f in HUMAN.c_to_f]
+    for c, name_c in enumerate(names):
+        expect = fat if name_c in ("shoulders", "hips", "head") else extrem  # head: leaf and fat
+        assert len(cands[c]) == expect
+
+
+def test_fat_vertices_ties_and_small_graphs():
+    radii = np.array([5, 4, 4, 4, 3, 2, 1], float)
+    g = graph_from_edges(np.random.default_rng(0).random((7, 3)), radii, [(i, i + 1) for i in range(6)])
+    np.testing.assert_array_equal(search.fat_vertices(g, 2), radii >= 4)  # ties at the cutoff kept
+    assert search.fat_vertices(g, 50).all()
+
+
+# ----------------------------------------------------------------------------------------------
+# Path splitting
+
+
+def test_split_paths_by_hand():
+    red = tiny_skeleton()  # chain s -> b -> h, fractions 0.5 / 0.5; h -> lk -> lf: 0.316/0.3
+    pts = np.array([[0, 1, 0], [0, 0.9, 0], [0, 0.6, 0], [0.2, 0.2, 0], [0.1, 0.1, 0], [0.3, 0.0, 0]])
+    edges = [(0, 1), (1, 2), (2, 3), (3, 4), (3, 5), (0, 4)]
+    g = graph_from_edges(pts, np.full(6, 0.01), edges)
+    sites = [0, 2, 4, 5, 1]  # s, h, lf, rf, hd
+    J = search.split_paths(g, red, sites)
+    full = red.full
+    # b halfway along path 0 -> 1 -> 2 (length 0.4): at arc 0.2, i.e. (0, 0.8, 0).
+    np.testing.assert_allclose(J[full.index("b")], [0, 0.8, 0], atol=1e-12)
+    for name, site in zip(("s", "h", "lf", "rf", "hd"), sites):
+        np.testing.assert_allclose(J[full.index(name)], pts[site])
+    # lk on path h(2) -> 3 -> 4 at fraction 0.316/0.616 of its length.
+    path = g.path(2, 4)
+    assert path == [2, 3, 4]
+    seg = [np.linalg.norm(pts[3] - pts[2]), np.linalg.norm(pts[4] - pts[3])]
+    f = np.hypot(0.1, 0.3) / (np.hypot(0.1, 0.3) + 0.3)
+    s = f * sum(seg)
+    expect = (
+        pts[2] + (pts[3] - pts[2]) * s / seg[0]
+        if s <= seg[0]
+        else pts[3] + (pts[4] - pts[3]) * (s - seg[0]) / seg[1]
+    )
+    np.testing.assert_allclose(J[full.index("lk")], expect, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["test", "Model1", "Model7"])
+def test_split_paths_matches_original(name):
+    g, sites, joints, *_ = reference(name)
+    np.testing.assert_allclose(search.split_paths(g, HUMAN, sites), joints, atol=2e-6)
+
+
+# ----------------------------------------------------------------------------------------------
+# Exactness: the unbounded search returns the minimum over exhaustive enumeration
+
+
+def exhaustive(graph, red, cands, weights=W):
+    """Minimum total penalty over *every* assignment of candidate sites (no pruning), scored by the
+    public kernel one joint at a time given the joints before it. Returns (best, argmin list, all
+    feasible totals, the assignments (A, C), their per-joint totals (A, C-1))."""
+    C = red.n_joints
+    assign = np.array(list(itertools.product(*cands)), dtype=np.int32)  # (A, C)
+    A = len(assign)
+    rows = A * (C - 1)
+    joint = np.tile(np.arange(1, C, dtype=np.int32), A)
+    match = np.repeat(assign, C - 1, axis=0)
+    match[np.arange(C)[None, :] >= joint[:, None]] = -1
+    cand = assign[:, 1:].reshape(-1, 1)
+    ga, sa, pp = P.graph_arrays(graph), P.skel_arrays(red), P.penalty_params()
+    totals = np.empty(rows)
+    step = 8192
+    for s in range(0, rows, step):
+        e = min(rows, s + step)
+        pad = step - (e - s)
+        t, _ = P.score_candidates(
+            ga,
+            sa,
+            pp,
+            jnp.asarray(weights),
+            jnp.asarray(np.pad(joint[s:e], (0, pad))),
+            jnp.asarray(np.pad(match[s:e], ((0, pad), (0, 0)), constant_values=-1)),
+            jnp.asarray(np.pad(cand[s:e], ((0, pad), (0, 0)), constant_values=-1)),
+        )
+        totals[s:e] = np.asarray(t)[: e - s, 0]
+    per = totals.reshape(A, C - 1)
+    total = per.sum(axis=1)
+    feasible = np.all(per < 2.0, axis=1) & (total < 1.0)
+    if not feasible.any():
+        return None, [], total[feasible], assign, per
+    best = total[feasible].min()
+    arg = [assign[i] for i in np.flatnonzero(feasible & (total <= best + 1e-12))]
+    return best, arg, total[feasible], assign, per
+
+
+PARAMS_SMALL = {"fat_count": 6}
+
+
+def small_problem(seed):
+    rng = np.random.default_rng(seed)
+    red = tiny_skeleton()
+    g = stick_graph(rng, red, per_bone=2, jitter=0.03, extra=5)
+    return g, red
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_exact_search_equals_exhaustive_enumeration(seed):
+    g, red = small_problem(seed)
+    cands = search.candidate_sites(g, red, PARAMS_SMALL)
+    best, args, feasible, _, _ = exhaustive(g, red, cands)
+    assert best is not None and len(feasible) > 10  # a non-trivial problem
+    for params in (
+        dict(PARAMS_SMALL),  # default exact: seed beam + best-first branch and bound
+        dict(PARAMS_SMALL, exact_seed_beam=0, pop_batch=1),  # plain best-first A*
+        dict(PARAMS_SMALL, exact_seed_beam=0, pop_batch=7, kernel_chunk=64, state_pad=8),
+    ):
+        e = search.discrete_embed(g, red, beam_width=0, params=params)
+        assert e.penalty == pytest.approx(best, rel=1e-12, abs=1e-15)
+        assert any(np.array_equal(e.sites, a) for a in args)
+        total, basis = search.score_embedding(g, red, e.sites)
+        assert total == pytest.approx(e.penalty, rel=1e-12)
+        assert float(W @ basis) == pytest.approx(total, rel=1e-12)
+    # A beam wide enough to keep every state is exhaustive too; a narrow one is never better.
+    wide = search.discrete_embed(g, red, beam_width=10**6, params=PARAMS_SMALL)
+    assert wide.penalty == pytest.approx(best, rel=1e-12) and not wide.report["beam_exhausted"]
+    narrow = search.discrete_embed(g, red, beam_width=1, params=PARAMS_SMALL)
+    assert narrow.penalty >= best - 1e-15
+
+
+def test_exact_search_on_random_graphs_agrees_on_failure_and_success():
+    red = tiny_skeleton()
+    outcomes = set()
+    for seed in range(6):
+        g = random_graph(np.random.default_rng(100 + seed), 9, extra=0.8)
+        params = {"fat_count": 5}
+        cands = search.candidate_sites(g, red, params)
+        if any(len(c) == 0 for c in cands):
+            continue
+        best, args, *_ = exhaustive(g, red, cands)
+        if best is None:
+            with pytest.raises(EmbeddingError) as ei:
+                search.discrete_embed(g, red, beam_width=0, params=params)
+            assert ei.value.joint in red.full.names and isinstance(ei.value.best_penalty, float)
+            outcomes.add("none")
+        else:
+            e = search.discrete_embed(g, red, beam_width=0, params=params)
+            assert e.penalty == pytest.approx(best, rel=1e-12, abs=1e-15)
+            outcomes.add("found")
+    assert outcomes  # at least one graph was checked
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_heuristic_is_admissible(seed):
+    """h(partial) <= the cheapest feasible completion's remaining cost, over every prefix."""
+    g, red = small_problem(seed)
+    pb = search._Problem(g, red, params=PARAMS_SMALL)
+    pb.build_table()
+    best, _, _, assign, per = exhaustive(g, red, pb.cands)
+    C = red.n_joints
+    feasible = np.all(per < 2, axis=1) & (per.sum(axis=1) < 1)
+    roots, _, f_root = pb.roots()
+    h_root = dict(zip(roots[:, 0].tolist(), f_root.tolist()))
+    checked = 0
+    for a, pj in zip(assign[feasible], per[feasible]):
+        assert h_root[int(a[0])] <= pj.sum() + 1e-12  # only the root placed
+        for m in range(1, C - 1):  # joints 0..m placed
+            h = pb.h_after(m, a[None, :])[0, list(pb.cands[m]).index(a[m])]
+            assert h <= pj[m:].sum() + 1e-12  # joints m+1 .. C-1
+            checked += 1
+    assert checked > 0 and best is not None
+
+
+# ----------------------------------------------------------------------------------------------
+# Hints and failures
+
+
+def test_hints_restrict_candidates_and_pin_the_joint():
+    g, sites, *_ = reference("test")
+    lh = HUMAN.f_to_c[HUMAN.full.index("lhand")]
+    target = g.centres[sites[lh]] + 1e-4
+    cands = search.candidate_sites(g, HUMAN, hints={"lhand": tuple(target)})
+    np.testing.assert_array_equal(cands[lh], [sites[lh]])
+    # A different, reachable sphere next to the original's hand: the joint goes there.
+    other = [int(o) for o in g.neighbours[sites[lh]] if search.limb_vertices(g)[o]] or list(
+        g.neighbours[sites[lh]]
+    )
+    e = search.discrete_embed(g, HUMAN, hints={"lhand": tuple(g.centres[other[0]])})
+    assert e.sites[lh] == other[0]
+    # A radius: every sphere within it is a candidate.
+    r = 0.05
+    cands = search.candidate_sites(g, HUMAN, hints={"lhand": (tuple(target), r)})
+    inside = np.flatnonzero(np.linalg.norm(g.centres - target, axis=1) <= r)
+    np.testing.assert_array_equal(np.sort(cands[lh]), inside)
+    e = search.discrete_embed(g, HUMAN, hints={"lhand": (tuple(target), r)})
+    assert e.sites[lh] in inside
+
+
+def test_hint_errors():
+    g, *_ = reference("test")
+    with pytest.raises(SkeletonError, match="removed"):
+        search.candidate_sites(g, HUMAN, hints={"lknee": (0.5, 0.5, 0.5)})
+    with pytest.raises(SkeletonError, match="no joint named"):
+        search.candidate_sites(g, HUMAN, hints={"tail": (0.5, 0.5, 0.5)})
+    with pytest.raises(EmbeddingError, match="hint"):
+        search.candidate_sites(g, HUMAN, hints={"lhand": "left"})
+
+
+def test_failure_names_the_joint():
+    g, sites, *_ = reference("test")
+    # Pin the shoulders to the original's sphere and the left hand to the sphere most opposite to
+    # the template's arm direction: the parent direction test rejects it (dot < 0), so nothing
+    # fits; the error names lhand.
+    lh = HUMAN.f_to_c[HUMAN.full.index("lhand")]
+    t = HUMAN.c_positions[lh] - HUMAN.c_positions[0]
+    v = g.centres - g.centres[sites[0]]
+    cos = v @ t / np.maximum(np.linalg.norm(v, axis=1) * np.linalg.norm(t), 1e-30)
+    far = int(np.argmin(cos))
+    assert cos[far] < 0
+    with pytest.raises(EmbeddingError) as ei:
+        search.discrete_embed(
+            g, HUMAN, hints={"shoulders": tuple(g.centres[sites[0]]), "lhand": tuple(g.centres[far])}
+        )
+    assert ei.value.joint == "lhand" and isinstance(ei.value.best_penalty, float)
+    assert "lhand" in str(ei.value)
+    # A graph far too small for the skeleton.
+    tiny = graph_from_edges(np.array([[0.5, 0.5, 0.5], [0.5, 0.52, 0.5]]), np.array([0.01, 0.01]), [(0, 1)])
+    with pytest.raises(EmbeddingError) as ei:
+        search.discrete_embed(tiny, HUMAN)
+    assert ei.value.joint in HUMAN.full.names
+
+
+# ----------------------------------------------------------------------------------------------
+# The dev reference meshes (the original's graphs): same embedding as the original
+
+
+def check_reference(name, beam_width=None):
+    g, sites, joints, _, _, residual = reference(name)
+    e = search.discrete_embed(g, HUMAN, beam_width=beam_width)
+    d = np.linalg.norm(e.joints - joints, axis=1)
+    assert np.median(d) <= 0.02
+    full = HUMAN.full
+    for a, b in ((i, s) for i, s in enumerate(full.symmetric) if s >= 0):  # left/right not swapped
+        assert np.linalg.norm(e.joints[a] - joints[a]) < np.linalg.norm(
+            e.joints[a] - joints[b]
+        ) or np.allclose(joints[a], joints[b])
+    assert e.penalty == pytest.approx(residual, rel=1e-5)
+    assert e.penalty == pytest.approx(float(W @ e.basis), rel=1e-12)
+    return e, sites
+
+
+@pytest.mark.parametrize("name", ["test", "Model1", "Model7"])
+def test_reference_mesh_default_beam(name):
+    e, sites = check_reference(name)
+    np.testing.assert_array_equal(e.sites, sites)
+    assert e.report["beam_width"] == 16
+
+
+def test_reference_mesh_exact():
+    e, sites = check_reference("Model7", beam_width=0)
+    np.testing.assert_array_equal(e.sites, sites)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["cheb", "Model2", "Model3", "Model4", "Model5", "Model6", "Model8"])
+def test_reference_mesh_slow(name):
+    e, sites = check_reference(name)
+    np.testing.assert_array_equal(e.sites, sites)
+    e0, _ = check_reference(name, beam_width=0)
+    np.testing.assert_array_equal(e0.sites, e.sites)
