@@ -47,6 +47,10 @@ from ._config import penalty_weights, stage_params
 BASIS_NAMES = ("dist", "global_dot", "sym", "double", "foot", "dup", "dot", "extrem", "disjoint")
 #: Padded distance standing for "no path" (finite, so masked arithmetic never makes NaN).
 BIG = 1e9
+#: Binary-lifting levels stored at least (paths of up to 2^6 - 1 hops need no other shape).
+LIFT_LEVELS = 6
+#: Path-walk steps per while-loop iteration (XLA CPU while loops cost ~10 us per iteration).
+_UNROLL = 4
 
 
 class GraphArrays(NamedTuple):
@@ -54,10 +58,11 @@ class GraphArrays(NamedTuple):
 
     centres (N, 3), radii (N,), dist (N, N) (``BIG`` when unreachable or padded), pred (N, N) int32
     (``pred[p, v]`` = predecessor of v on the path from p; p itself for p == v, unreachable or
-    padded), anc (log2 N, N, N) int32 (``anc[k][p, v]`` = the 2^k-th predecessor, saturating at p),
+    padded), anc (L, N, N) int16 (``anc[k][p, v]`` = the 2^k-th predecessor, saturating at p),
     levels () int32 (lifting levels this graph needs), nbr_dir (N, D, 3) unit vectors to the
-    neighbours, nbr_len (N, D) their distances, nbr_big (N, D) bool (real neighbour o of i with
-    ``r_i <= 2 r_o``), foot_base () (minimum y over the real sphere centres).
+    neighbours, nbr_len (N, D) their distances, nbr_big (N, D) bool (slot used); only the neighbours
+    o of i with ``r_i <= 2 r_o`` are listed (the only ones ExtremPF looks at), D = their padded
+    maximum count (at least 16); foot_base () (minimum y over the real sphere centres).
     """
 
     centres: jax.Array
@@ -132,7 +137,16 @@ def graph_arrays(graph, n_pad: int | None = None, d_pad: int | None = None) -> G
     """Pad a :class:`rigjax.graph.Graph` to ``n_pad`` spheres (default :func:`bucket`, at least 32)."""
     n = graph.n
     N = n_pad or bucket(n, 32)
-    deg = max((len(x) for x in graph.neighbours), default=0)
+    # ExtremPF only looks at neighbours o of i with r_i <= 2 r_o: keep just those.
+    E = np.asarray(graph.edges, dtype=np.int64).reshape(-1, 2)
+    src = np.concatenate([E[:, 0], E[:, 1]])
+    dst = np.concatenate([E[:, 1], E[:, 0]])
+    keep = graph.radii[src] <= 2.0 * graph.radii[dst]
+    src, dst = src[keep], dst[keep]
+    order = np.lexsort((dst, src))
+    src, dst = src[order], dst[order]
+    slot = np.arange(len(src)) - np.searchsorted(src, src)  # position within each adjacency list
+    deg = int(slot.max()) + 1 if len(slot) else 0
     D = d_pad or bucket(deg, 16)
     if N < n or D < deg:
         raise ValueError(f"padding ({N}, {D}) smaller than the graph ({n} spheres, degree {deg})")
@@ -146,28 +160,20 @@ def graph_arrays(graph, n_pad: int | None = None, d_pad: int | None = None) -> G
     ok = (graph.predecessors >= 0) & np.isfinite(graph.dist)
     pn = np.where(ok, graph.predecessors, np.arange(n)[:, None]).astype(np.int32)
     pred[:n, :n] = pn
-    # Binary lifting on the real n x n block, only as many levels as the longest path needs
-    # (the fewest k with every path at most 2^k - 1 hops); unused levels stay 0.
-    L = max(1, (N - 1).bit_length())
-    anc = np.zeros((L, N, N), dtype=np.int32)
-    anc[:, np.arange(N), np.arange(N)] = np.arange(N)
-    rows = np.arange(n)[:, None]
-    cur, x, levels = pn, np.tile(np.arange(n, dtype=np.int32), (n, 1)), L
-    for k in range(L):
-        if np.all(x == rows):
-            levels = max(k, 1)
-            break
-        anc[k, :n, :n] = cur
-        x = cur[rows, x]
-        cur = cur[rows, cur]
-    anc[:, :, n:] = np.arange(N)[None, :, None]  # padded spheres: saturate at the row's root
-    anc[:, n:, :] = np.arange(n, N)[None, :, None]
-    E = np.asarray(graph.edges, dtype=np.int64).reshape(-1, 2)
-    src = np.concatenate([E[:, 0], E[:, 1]])
-    dst = np.concatenate([E[:, 1], E[:, 0]])
-    order = np.lexsort((dst, src))
-    src, dst = src[order], dst[order]
-    slot = np.arange(len(src)) - np.searchsorted(src, src)  # position within each adjacency list
+    # Binary lifting (int16: N <= 32768) on the real n x n block, only as many levels as the longest
+    # path needs (the fewest k with every path at most 2^k - 1 hops); at least LIFT_LEVELS levels are
+    # stored so that the shape, hence the compiled kernels, rarely changes; unused levels saturate.
+    rows = np.arange(n, dtype=np.int32)[:, None]
+    cur, x, used = pn, np.broadcast_to(np.arange(n, dtype=np.int32), (n, n)), []
+    while not np.array_equal(x, np.broadcast_to(rows, (n, n))):
+        used.append(cur)
+        x = np.take_along_axis(cur, x, axis=1)
+        cur = np.take_along_axis(cur, cur, axis=1)
+    levels = max(1, len(used))
+    anc = np.empty((max(LIFT_LEVELS, levels), N, N), dtype=np.int16)
+    anc[:] = np.arange(N, dtype=np.int16)[:, None]  # saturated: every ancestor is the row's root
+    for k, a in enumerate(used):
+        anc[k, :n, :n] = a
     vec = graph.centres[dst] - graph.centres[src]
     ln = np.linalg.norm(vec, axis=1)
     nbr_dir = np.zeros((N, D, 3))
@@ -175,7 +181,7 @@ def graph_arrays(graph, n_pad: int | None = None, d_pad: int | None = None) -> G
     nbr_big = np.zeros((N, D), dtype=bool)
     nbr_dir[src, slot] = vec / np.where(ln > 0, ln, 1.0)[:, None]
     nbr_len[src, slot] = ln
-    nbr_big[src, slot] = graph.radii[src] <= 2.0 * graph.radii[dst]
+    nbr_big[src, slot] = True
     foot_base = float(graph.centres[:, 1].min()) if n else 0.0
     arrays = GraphArrays(
         centres, radii, dist, pred, anc, np.int32(levels), nbr_dir, nbr_len, nbr_big, np.float64(foot_base)
@@ -345,9 +351,11 @@ def _taken_mask(ga: GraphArrays, sa: SkelArrays, match):
 
     def body(st):
         taken, cur, _ = st
-        taken = taken.at[rows, jnp.where(bone, cur, N)].set(True)
-        active = bone & (cur != q)
-        return taken, jnp.where(active, ga.pred[q, cur], cur), jnp.any(active)
+        for _ in range(_UNROLL):
+            taken = taken.at[rows, jnp.where(bone, cur, N)].set(True)
+            active = bone & (cur != q)
+            cur = jnp.where(active, ga.pred[q, cur], cur)
+        return taken, cur, jnp.any(active)
 
     taken, cur, _ = jax.lax.while_loop(lambda st: st[2], body, (taken0, m0, jnp.asarray(True)))
     taken = taken.at[rows, jnp.where(bone, cur, N)].set(True)
@@ -397,11 +405,14 @@ def _dynamic_terms(
     # 4. DoublePF: walk path(n -> ps) excluding ps; position i from n.
     def body(st):
         cur, it, dbl, dnom, _ = st
-        act = active & (cur != ps)
-        hit = act & taken[sidx, cur]
-        dnom = dnom | (hit & (R[cur] < pp.double_min_radius))
-        dbl = dbl + jnp.where(hit, 0.5 / (it + 1.0) ** 2, 0.0)
-        return jnp.where(act, ga.pred[ps, cur], cur), it + 1, dbl, dnom, jnp.any(act)
+        for _ in range(_UNROLL):
+            act = active & (cur != ps)
+            hit = act & taken[sidx, cur]
+            dnom = dnom | (hit & (R[cur] < pp.double_min_radius))
+            dbl = dbl + jnp.where(hit, 0.5 / (it + 1.0) ** 2, 0.0)
+            cur = jnp.where(act, ga.pred[ps, cur], cur)
+            it = it + 1
+        return cur, it, dbl, dnom, jnp.any(act & (cur != ps))
 
     init = (n, jnp.asarray(0, dtype=jnp.int32), jnp.zeros(P), jnp.zeros(P, dtype=bool), jnp.asarray(True))
     _, _, dbl, dnom, _ = jax.lax.while_loop(lambda st: st[-1], body, init)
@@ -440,6 +451,14 @@ def _combine(pp, weights, static6, dyn4):
     wb = basis * weights
     rejected = jnp.any(basis >= pp.nomatch, axis=-1) | jnp.any(wb > pp.cap, axis=-1)
     return basis, jnp.where(rejected, pp.reject, jnp.sum(wb, axis=-1))
+
+
+def combine_basis(static6, dyn4, nomatch: float = 1e10) -> np.ndarray:
+    """(P, 9) basis (numpy) from :data:`static_table`'s (P, 6) and :data:`score_pairs`'s (P, 4)."""
+    static6, dyn4 = np.asarray(static6), np.asarray(dyn4)
+    gd = np.minimum(static6[:, 1] + dyn4[:, 0], nomatch)
+    cols = [static6[:, 0], gd, dyn4[:, 1], dyn4[:, 2], static6[:, 2], static6[:, 3], static6[:, 4]]
+    return np.stack(cols + [static6[:, 5], dyn4[:, 3]], axis=-1)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -489,12 +508,14 @@ def _static_table(ga, sa, pp, weights, joint, parent_site, cand):
     wb = rest * w
     bad = jnp.any(rest >= pp.nomatch, axis=-1) | jnp.any(wb > pp.cap, axis=-1)
     rest_w = jnp.where(bad | ~valid, jnp.inf, jnp.sum(wb, axis=-1))
-    return rest_w, jnp.where(valid, st[:, 1], pp.nomatch)
+    return rest_w, jnp.where(valid, st[:, 1], pp.nomatch), st
 
 
 #: ``static_table(ga, sa, pp, weights, joint (P,), parent_site (P,), cand (P,))`` ->
-#: ``(rest (P,), gd_parent (P,))``: the weighted sum of dist, foot, dup, dot and extrem (``inf`` if
-#: one of them rejects), and the unweighted parent part of global_dot (``nomatch`` if it rejects).
+#: ``(rest (P,), gd_parent (P,), static (P, 6))``: the weighted sum of dist, foot, dup, dot and
+#: extrem (``inf`` if one of them rejects), the unweighted parent part of global_dot (``nomatch`` if
+#: it rejects), and the six unweighted single-joint terms (dist, global_dot parent part, foot, dup,
+#: dot, extrem).
 static_table = jax.jit(_static_table)
 
 
@@ -508,20 +529,22 @@ def _score_pairs(ga, sa, pp, weights, states, sidx, joint, cand, rest, gdp):
     ps = jnp.maximum(m[jnp.arange(P), p], 0)
     g = ga.dist[ps, n]
     ok = valid & jnp.isfinite(rest) & (gdp < pp.nomatch)
+    walk = valid & (g < 0.5 * BIG) & (g + pp.play * (ga.radii[n] + ga.radii[ps]) >= 0.5 * sa.length[j])
     taken = _taken_mask(ga, sa, states)
-    dyn = _dynamic_terms(ga, sa, pp, j, m, n, ps, g, ok, taken, sidx)
+    dyn = _dynamic_terms(ga, sa, pp, j, m, n, ps, g, walk, taken, sidx)
     wgd = weights[1] * (gdp + dyn[:, 0])
     w3 = dyn[:, 1:] * weights[jnp.asarray([2, 3, 8])]
     bad = ~ok | (dyn[:, 0] >= pp.nomatch) | jnp.any(dyn[:, 1:] >= pp.nomatch, axis=-1)
     bad = bad | (wgd > pp.cap) | jnp.any(w3 > pp.cap, axis=-1)
     total = jnp.where(bad, pp.reject, jnp.where(ok, rest, 0.0) + wgd + jnp.sum(w3, axis=-1))
-    return jnp.where(valid, total, jnp.inf)
+    return jnp.where(valid, total, jnp.inf), dyn
 
 
 #: ``score_pairs(ga, sa, pp, weights, states (B, C), sidx (P,), joint (P,), cand (P,), rest (P,),
-#: gd_parent (P,))`` -> ``total (P,)``: pair i places ``joint[i]`` at ``cand[i]`` (-1 padding) in the
-#: partial embedding ``states[sidx[i]]``, with its single-joint part from :data:`static_table`.
-#: Equal to :data:`score_candidates`'s total.
+#: gd_parent (P,))`` -> ``(total (P,), dynamic (P, 4))``: pair i places ``joint[i]`` at ``cand[i]``
+#: (-1 padding) in the partial embedding ``states[sidx[i]]``, with its single-joint part from
+#: :data:`static_table`; ``dynamic`` holds the unweighted global_dot sibling part, sym, double and
+#: disjoint. Equal to :data:`score_candidates`'s total and basis (:func:`combine_basis`).
 score_pairs = jax.jit(_score_pairs)
 
 

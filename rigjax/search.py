@@ -1,7 +1,14 @@
-"""Discrete embedding: candidate sites, best-first A* / beam search over partial embeddings, path splitting.
+"""Discrete embedding: candidate sites, beam and exact best-first search, path splitting.
 
-The search runs on the CPU in Python; every batch of candidate scores is one call of the jitted
-kernel :func:`rigjax.penalties.score_candidates`.
+The search runs on the CPU in Python (numpy); every batch of candidate scores is one call of a
+jitted kernel of :mod:`rigjax.penalties`:
+
+1. the single-joint table: every (joint, candidate, parent candidate) that survives the cheap hard
+   rejections (no path, path too short, parent direction) is scored once with
+   :data:`~rigjax.penalties.static_table` (fixed-size chunks);
+2. each expansion scores (partial embedding, candidate) pairs whose lower bound (g + single-joint
+   part + h) is below the bound with :data:`~rigjax.penalties.score_pairs`, which adds the terms
+   that depend on the other placed joints.
 
 Heuristic. Joints are placed in index order (parents first). A partial embedding with joints
 ``0..m-1`` placed has cost ``g`` = the sum of the incremental penalties so far, and
@@ -10,17 +17,24 @@ Heuristic. Joints are placed in index order (parents first). A partial embedding
 sphere b, and ``hfloor[j] = min_b hmin[j, b]``. Every penalty term is non-negative and can only grow
 when more joints are placed (more siblings, partners, taken spheres, disjoint pairs), and a
 candidate rejected with fewer joints placed is rejected with more, so ``h`` never exceeds the true
-remaining cost of any completion within the budget: it is admissible. Pinocchio's heuristic uses
-the same per-joint minimum but evaluated with the whole partial embedding (tighter, and also
-admissible by the same monotonicity argument) and omits the joints whose parent is not placed.
-Any admissible heuristic makes the unbounded best-first search return an embedding of minimum total
-penalty ("exact" = minimum of :func:`score_embedding` over all embeddings with candidate sites and
-total below the budget); ties may be broken differently than Pinocchio's.
+remaining cost of any completion within the budget: it is admissible (tested against exhaustive
+enumeration). Pinocchio's heuristic uses the same per-joint minimum evaluated with the whole
+partial embedding (tighter, and admissible by the same argument: the notes' "not strictly
+admissible" does not hold for these monotone terms) but leaves out the joints whose parent is not
+placed.
 
-Beam. ``beam_width = W > 0`` runs a layered beam search instead: depth by depth, the W partial
-embeddings of lowest ``g + h`` are extended by every candidate of the next joint in one kernel
-call, and the best complete one wins. If the beam dropped states and found nothing, the exact
-search runs (``report["fallback"]``).
+Exact (``beam_width=0``): best-first branch and bound. A layered beam of width
+``exact_seed_beam`` gives a first complete embedding and bound U; then states are popped in f = g +
+h order (``pop_batch`` per kernel call) and children are kept only if f < U, U dropping whenever a
+better complete embedding appears; the search ends when no state has f < U. The result is an
+embedding of minimum total penalty ("exact" = the minimum of :func:`score_embedding` over every
+assignment of candidate sites with no rejected joint and total below the budget); ties may be
+broken differently than in Pinocchio.
+
+Beam (``beam_width = W > 0``, default 16): depth by depth, the W partial embeddings of lowest f are
+extended by every candidate of the next joint, and the best complete one wins. If the beam dropped
+states and found nothing, the exact search runs (``report["fallback"]``). On the 10 dev reference
+meshes every width >= 2 finds the exact (and the original's) embedding.
 """
 
 from __future__ import annotations
@@ -30,7 +44,7 @@ import math
 import time
 from dataclasses import dataclass
 
-import jax.numpy as jnp
+import jax
 import numpy as np
 
 from . import penalties as P
@@ -66,7 +80,7 @@ def limb_vertices(graph) -> np.ndarray:
     mask[src, slot] = True
     big[src, slot] = graph.radii[src] <= 2.0 * graph.radii[dst]
     # cos[i, a, b] = dir(e2_b - i) . dir(i - e1_a) = -u_a . u_b
-    cos = -np.einsum("iak,ibk->iab", u, u)
+    cos = -np.matmul(u, u.transpose(0, 2, 1))
     cont = (cos > 0.8) & (big & mask)[:, None, :]
     return np.any(mask & ~cont.any(axis=2), axis=1)
 
@@ -183,6 +197,9 @@ def split_paths(graph, reduced, sites) -> np.ndarray:
 # The problem: padded arrays, candidates, the single-joint table, counted kernel calls
 
 
+_WARM: set = set()
+
+
 class _Problem:
     """Padded graph/skeleton arrays, candidates, weights; counts kernel calls and compile time."""
 
@@ -194,7 +211,7 @@ class _Problem:
         if w.shape != (9,) or not np.all(np.isfinite(w)) or np.any(w < 0):
             raise ValueError(f"weights must be 9 finite non-negative numbers, got {w!r}")
         self.w = w
-        self.weights = jnp.asarray(w)
+        self.weights = jax.device_put(w)
         self.ga = P.graph_arrays(graph)
         self.sa = P.skel_arrays(reduced)
         self.pp = P.penalty_params(self.params)
@@ -207,20 +224,63 @@ class _Problem:
         self.nomatch = float(self.params["nomatch"])
         self.stats = dict(kernel_calls=0, scored=0, compile_seconds=0.0, kernel_seconds=0.0)
         self.chunk = int(self.params.get("kernel_chunk", 2048))
+        self.small = min(self.chunk, int(self.params.get("kernel_chunk_small", 512)))
         self.state_pad = P.bucket(int(self.params.get("state_pad", 32)), 8)
 
     def name(self, c: int) -> str:
         return self.reduced.full.names[self.reduced.c_to_f[c]]
 
-    def _call(self, fn, *args, **kw):
+    def size(self, n: int) -> int:
+        """Padded pair count of a kernel call: one of two fixed sizes."""
+        return self.small if n <= self.small else self.chunk
+
+    def warm(self):
+        """Compile every kernel shape this problem's bucket can use, once per process, so that a
+        later mesh of the same bucket compiles nothing whatever its candidate counts."""
+        key = (
+            self.ga.dist.shape,
+            self.ga.nbr_dir.shape,
+            self.sa.sub_mask.shape,
+            self.state_pad,
+            self.chunk,
+            self.small,
+        )
+        if key in _WARM:
+            return
+        C = self.C
+        for size in sorted({self.small, self.chunk}):
+            z = np.zeros(size, np.int32)
+            self._call(P.static_table, z + 1, z, z - 1)
+            states = np.full((self.state_pad, C), -1, np.int32)
+            self._call(P.score_pairs, states, z, z + 1, z - 1, np.full(size, np.inf), np.zeros(size))
+        B = P.bucket(C - 1, 8)
+        self._call(
+            P.score_candidates,
+            np.zeros(B, np.int32),
+            np.full((B, C), -1, np.int32),
+            np.full((B, 1), -1, np.int32),
+        )
+        _WARM.add(key)
+
+    def _launch(self, fn, *args, **kw):
+        """Dispatch a kernel call (asynchronous); compile time is counted here."""
         before = P.kernel_cache_size()
         t0 = time.perf_counter()
         out = fn(self.ga, self.sa, self.pp, self.weights, *args, **kw)
-        out = tuple(np.asarray(o) for o in out) if isinstance(out, tuple) else np.asarray(out)
-        dt = time.perf_counter() - t0
-        self.stats["compile_seconds" if P.kernel_cache_size() > before else "kernel_seconds"] += dt
+        if P.kernel_cache_size() > before:
+            out = jax.block_until_ready(out)
+            self.stats["compile_seconds"] += time.perf_counter() - t0
         self.stats["kernel_calls"] += 1
         return out
+
+    def _fetch(self, out):
+        t0 = time.perf_counter()
+        out = tuple(np.asarray(o) for o in out) if isinstance(out, tuple) else np.asarray(out)
+        self.stats["kernel_seconds"] += time.perf_counter() - t0
+        return out
+
+    def _call(self, fn, *args, **kw):
+        return self._fetch(self._launch(fn, *args, **kw))
 
     # -- single-joint table -------------------------------------------------------------------
 
@@ -256,16 +316,19 @@ class _Problem:
         rest = np.empty(len(jj))
         gdp = np.empty(len(jj))
         chunk = self.chunk
-        for s in range(0, len(jj), chunk):
+        pending = []
+        for s in range(0, len(jj), chunk):  # dispatch every chunk, then collect
             e = min(s + chunk, len(jj))
-            size = chunk
+            size = self.size(e - s)
             args = [
                 np.pad(x[s:e], (0, size - (e - s)), constant_values=v)
                 for x, v in ((jj, 1), (bb, 0), (cc, -1))
             ]
-            r, g = self._call(P.static_table, *args)
-            rest[s:e], gdp[s:e] = r[: e - s], g[: e - s]
+            pending.append((s, e, self._launch(P.static_table, *args)))
             self.stats["scored"] += e - s
+        for s, e, out in pending:
+            r, g, _ = self._fetch(out)
+            rest[s:e], gdp[s:e] = r[: e - s], g[: e - s]
         wgd = self.w[1] * gdp
         stat = np.where((gdp < self.nomatch) & (wgd <= self.cap), rest + wgd, np.inf)
         self.rest, self.gdp, self.stat, self.qidx = {}, {}, {}, {}
@@ -370,12 +433,12 @@ class _Problem:
             rows_used, sidx = np.unique(r[s:e], return_inverse=True)
             states = np.full((Bp, self.C), -1, np.int32)
             states[: len(rows_used)] = sites[rows_used]
-            pad = chunk - (e - s)
+            pad = self.size(e - s) - (e - s)
 
             def padded(x, fill, dtype, s=s, e=e, pad=pad):
                 return np.concatenate([x[s:e], np.full(pad, fill)]).astype(dtype)
 
-            out = self._call(
+            out, _ = self._call(
                 P.score_pairs,
                 states,
                 np.concatenate([sidx, np.zeros(pad, np.int64)]).astype(np.int32),
@@ -407,6 +470,7 @@ class _Result:
     dropped: int = 0
     deepest: int = 0
     deepest_penalty: float = math.inf
+    final: tuple | None = None  # beam: the complete embeddings of the last layer (sites, penalties)
 
     def reach(self, depth: np.ndarray, pen: np.ndarray):
         if len(depth) == 0:
@@ -438,6 +502,7 @@ def _beam(pb: _Problem, width: int) -> _Result:
     if len(sites):
         b = int(np.argmin(pens))
         res.sites, res.penalty = sites[b], float(pens[b])
+        res.final = (sites, pens)
     return res
 
 
@@ -514,24 +579,34 @@ class Embedding:
 
 
 def _score_sites(pb: _Problem, sites):
-    """(total, basis (9,), per-joint totals (C-1,)) of a complete embedding, full kernel."""
+    """(total, basis (9,), per-joint totals (C-1,)) of a complete embedding, each joint scored
+    given the joints before it (the search's two kernels; equal to :data:`score_candidates`)."""
     sites = np.asarray(sites)
     C = pb.C
     if sites.shape != (C,) or np.any(sites < 0) or np.any(sites >= pb.graph.n):
         raise ValueError(f"sites must be {C} sphere indices in [0, {pb.graph.n}), got {sites!r}")
     if C == 1:
         return 0.0, np.zeros(9), np.zeros(0)
-    B = P.bucket(C - 1, 8)
-    joint = np.zeros(B, np.int32)
-    joint[: C - 1] = np.arange(1, C)
-    match = np.full((B, C), -1, np.int32)
-    cand = np.full((B, 1), -1, np.int32)
+    k = C - 1
+    size = pb.size(k)
+    if k > pb.state_pad or k > size:
+        raise ValueError(f"skeleton too large ({C} reduced joints) for state_pad {pb.state_pad}")
+    joint = np.zeros(size, np.int32)
+    joint[:k] = np.arange(1, C)
+    cand = np.full(size, -1, np.int32)
+    cand[:k] = sites[1:]
+    ps = np.zeros(size, np.int32)
+    ps[:k] = sites[pb.parent[1:]]
+    rest, gdp, st = pb._call(P.static_table, np.maximum(joint, 1), ps, cand)
+    states = np.full((pb.state_pad, C), -1, np.int32)
     for j in range(1, C):
-        match[j - 1, :j] = sites[:j]
-        cand[j - 1, 0] = sites[j]
-    total, basis = pb._call(P.score_candidates, joint, match, cand)
-    per = total[: C - 1, 0]
-    return float(per.sum()), basis[: C - 1, 0].sum(axis=0), per
+        states[j - 1, :j] = sites[:j]
+    sidx = np.zeros(size, np.int32)
+    sidx[:k] = np.arange(k)
+    total, dyn = pb._call(P.score_pairs, states, sidx, np.maximum(joint, 1), cand, rest, gdp)
+    per = total[:k]
+    basis = P.combine_basis(st[:k], dyn[:k], pb.nomatch)
+    return float(per.sum()), basis.sum(axis=0), per
 
 
 def score_embedding(graph, reduced, sites, weights=None, params=None) -> tuple[float, np.ndarray]:
@@ -547,7 +622,9 @@ def score_embedding(graph, reduced, sites, weights=None, params=None) -> tuple[f
     return total, basis
 
 
-def discrete_embed(graph, reduced, weights=None, *, beam_width=None, hints=None, params=None) -> Embedding:
+def discrete_embed(
+    graph, reduced, weights=None, *, beam_width=None, hints=None, params=None, return_final=False
+) -> Embedding:
     """Embed the reduced skeleton into the sphere graph (Pinocchio's ``discreteEmbed``).
 
     Parameters
@@ -558,6 +635,7 @@ def discrete_embed(graph, reduced, weights=None, *, beam_width=None, hints=None,
     beam_width : int, 0 = exact search; default ``[embedding] beam_width``.
     hints : dict joint name -> (x, y, z) or ((x, y, z), radius), see :func:`candidate_sites`.
     params : dict overriding ``[embedding]`` of ``configs/stages.toml``.
+    return_final : also return the beam's last layer (for :func:`best_embeddings`).
 
     Raises :class:`rigjax.errors.EmbeddingError` (``joint``, ``best_penalty``) when nothing fits.
     """
@@ -569,6 +647,7 @@ def discrete_embed(graph, reduced, weights=None, *, beam_width=None, hints=None,
     pop = int(pb.params.get("pop_batch", 32))
     seed = int(pb.params.get("exact_seed_beam", 16))
     pb.state_pad = P.bucket(max(pb.state_pad, beam_width, pop, seed), 8)
+    pb.warm()
     for c, cs in enumerate(pb.cands):
         if len(cs) == 0:
             raise EmbeddingError(
@@ -605,14 +684,15 @@ def discrete_embed(graph, reduced, weights=None, *, beam_width=None, hints=None,
             best_penalty=float(best),
         )
     sites = np.asarray(res.sites, dtype=np.int64)
-    t_search = time.perf_counter() - t_start
     _, basis, _ = _score_sites(pb, sites)
     joints = split_paths(graph, reduced, sites)
+    seconds = time.perf_counter() - t_start
     report = dict(
         expanded=res.expanded,
         scored=pb.stats["scored"],
         kernel_calls=pb.stats["kernel_calls"],
-        search_seconds=t_search - pb.stats["compile_seconds"],
+        seconds=seconds,
+        search_seconds=seconds - pb.stats["compile_seconds"],
         compile_seconds=pb.stats["compile_seconds"],
         kernel_seconds=pb.stats["kernel_seconds"],
         table_seconds=t_table,
@@ -623,4 +703,26 @@ def discrete_embed(graph, reduced, weights=None, *, beam_width=None, hints=None,
         n_spheres=graph.n,
         candidates=tuple(len(c) for c in pb.cands),
     )
-    return Embedding(sites=sites, joints=joints, penalty=float(res.penalty), basis=basis, report=report)
+    emb = Embedding(sites=sites, joints=joints, penalty=float(res.penalty), basis=basis, report=report)
+    if return_final:
+        return emb, res.final
+    return emb
+
+
+def best_embeddings(graph, reduced, k: int = 10, weights=None, *, beam_width=None, hints=None, params=None):
+    """Up to ``k`` low-penalty complete embeddings: ``[(sites (C,), penalty), ...]`` ascending.
+
+    The complete embeddings of the layered beam's last layer (the first is
+    :func:`discrete_embed`'s answer with that beam; the others are the beam's runners-up, not a
+    certified k-best list). For weight learning: embeddings that beat a ground truth's
+    :func:`score_embedding` are margin violators.
+    """
+    width = int(stage_params("embedding")["beam_width"] if beam_width is None else beam_width) or 16
+    emb, final = discrete_embed(
+        graph, reduced, weights, beam_width=max(width, k), hints=hints, params=params, return_final=True
+    )
+    if final is None:
+        return [(emb.sites, emb.penalty)]
+    sites, pens = final
+    order = np.argsort(pens, kind="stable")[:k]
+    return [(np.asarray(sites[i], dtype=np.int64), float(pens[i])) for i in order]

@@ -495,16 +495,29 @@ def test_fast_path_equals_public_kernel():
         states[r, :j] = rng.integers(0, g.n, j)
         joint[r] = j
     cand = np.tile(np.arange(g.n, dtype=np.int32), (8, 1))
-    total, _ = P.score_candidates(ga, sa, pp, w, jnp.asarray(joint), jnp.asarray(states), jnp.asarray(cand))
+    total, basis = P.score_candidates(
+        ga, sa, pp, w, jnp.asarray(joint), jnp.asarray(states), jnp.asarray(cand)
+    )
     sidx = np.repeat(np.arange(8), g.n).astype(np.int32)
     pj = joint[sidx]
     pc = cand.ravel()
     ps = states[sidx, np.asarray(red.c_parent)[pj]]
-    rest, gdp = P.static_table(ga, sa, pp, w, jnp.asarray(pj), jnp.asarray(ps), jnp.asarray(pc))
-    tot2 = P.score_pairs(
-        ga, sa, pp, w, jnp.asarray(states), jnp.asarray(sidx), jnp.asarray(pj), jnp.asarray(pc), rest, gdp
-    )
+    rest, gdp, st = P.static_table(ga, sa, pp, w, pj, ps, pc)
+    tot2, dyn = P.score_pairs(ga, sa, pp, w, states, sidx, pj, pc, rest, gdp)
     np.testing.assert_allclose(np.asarray(tot2).reshape(8, g.n), np.asarray(total), rtol=1e-12, atol=1e-15)
+    b2 = P.combine_basis(st, dyn).reshape(8, g.n, 9)
+    np.testing.assert_allclose(b2, np.asarray(basis), rtol=1e-12, atol=1e-15)
+    # and score_embedding (built on the two) equals summing score_candidates joint by joint
+    sites = states[int(np.argmax(joint))].copy()
+    sites[sites < 0] = 0
+    t_emb, b_emb = search.score_embedding(g, red, sites)
+    rows = np.arange(1, len(sites))
+    match = np.where(np.arange(len(sites))[None, :] < rows[:, None], sites[None, :], -1)
+    t1, b1 = P.score_candidates(
+        ga, sa, pp, w, rows.astype(np.int32), match.astype(np.int32), sites[1:, None].astype(np.int32)
+    )
+    assert t_emb == pytest.approx(float(np.asarray(t1).sum()), rel=1e-12)
+    np.testing.assert_allclose(b_emb, np.asarray(b1)[:, 0].sum(axis=0), rtol=1e-12)
 
 
 def test_weights_are_an_argument_and_same_bucket_compiles_nothing():

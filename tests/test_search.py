@@ -204,6 +204,20 @@ def test_exact_search_equals_exhaustive_enumeration(seed):
     assert narrow.penalty >= best - 1e-15
 
 
+def test_best_embeddings_wide_beam_is_the_exhaustive_k_best():
+    g, red = small_problem(1)
+    cands = search.candidate_sites(g, red, PARAMS_SMALL)
+    best, _, feasible, _, _ = exhaustive(g, red, cands)
+    k = 5
+    out = search.best_embeddings(g, red, k, beam_width=10**6, params=PARAMS_SMALL)
+    np.testing.assert_allclose([p for _, p in out], np.sort(feasible)[:k], rtol=1e-12)
+    for sites, pen in out:
+        assert search.score_embedding(g, red, sites)[0] == pytest.approx(pen, rel=1e-12)
+    narrow = search.best_embeddings(g, red, k, params=PARAMS_SMALL)
+    assert narrow[0][1] == pytest.approx(best, rel=1e-12)
+    assert [p for _, p in narrow] == sorted(p for _, p in narrow)
+
+
 def test_exact_search_on_random_graphs_agrees_on_failure_and_success():
     red = tiny_skeleton()
     outcomes = set()
