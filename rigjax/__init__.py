@@ -46,4 +46,7 @@ from .skeleton import (  # noqa: E402
     reduce_skeleton as reduce_skeleton,
 )
 
+
+from .mesh import Mesh as Mesh, load_mesh as load_mesh, mesh_from_arrays as mesh_from_arrays
+from .pipeline import Rig as Rig, load_rig as load_rig, rig as rig
 __version__ = "0.1.0"
