@@ -396,7 +396,11 @@ def _radius_select(d2, k: int, hi: float, iterations: int):
 
     lo, _ = jax.lax.fori_loop(0, iterations, body, (lo, up))
     inside = d2 < lo[:, None]
-    idx = jax.vmap(lambda row: jnp.nonzero(row, size=k, fill_value=0)[0])(inside)
+    # compact each row's selected columns into its first slots (a scatter: nonzero(size=k) per row)
+    slot = jnp.where(inside, jnp.cumsum(inside, axis=1) - 1, k)
+    rows = jnp.arange(d2.shape[0])[:, None]
+    cols = jnp.broadcast_to(jnp.arange(d2.shape[1], dtype=jnp.int32)[None, :], d2.shape)
+    idx = jnp.zeros((d2.shape[0], k), jnp.int32).at[rows, slot].set(cols, mode="drop")
     used = jnp.arange(k)[None, :] < jnp.sum(inside, axis=1)[:, None]
     return lo, idx, used
 
@@ -446,12 +450,13 @@ def _nearest_d2_cand(x, cand: Candidates):
     return jnp.sum((xg - p) ** 2, axis=3).reshape(x.shape[:2])
 
 
-def _soft_nearest_d2_cand(x, cand: Candidates, tau: float):
+def _soft_nearest_d2_cand(x, cand: Candidates, tau):
     """Soft-min ``-tau^2 log sum exp(-d^2 / tau^2)`` of the squared candidate distances (clamped at 0).
 
-    Within ``[min d^2 - tau^2 log K, min d^2]``; it smooths the bumps of the nearest-point distance to
-    a noisy point cloud. Used only by the continuation stage (``tau_medial``), never in the energy
-    that is reported or compared.
+    Within ``[min d^2 - tau^2 log Kg, min d^2]``; it smooths the bumps of the nearest-point distance to
+    a noisy point cloud. ``tau`` may be traced: the solver's objective uses ``tau_medial`` in the
+    continuation round and ``TAU_HARD`` (a bias below 1e-17 in d^2: the hard nearest) after it. The
+    reported and compared energies use :func:`_nearest_d2_cand`.
     """
     xg = _grouped(x, cand)
     pts = jax.lax.stop_gradient(cand.points)
@@ -463,6 +468,10 @@ def _soft_nearest_d2_cand(x, cand: Candidates, tau: float):
     m = jax.lax.stop_gradient(jnp.min(d2, axis=3, keepdims=True))
     soft = m[..., 0] - tau**2 * jnp.log(jnp.sum(jnp.exp(-(d2 - m) / tau**2), axis=3))
     return jnp.maximum(soft, 0.0).reshape(x.shape[:2])
+
+
+#: Soft-min temperature of the rounds after the continuation: the hard nearest to ~1e-17 in d^2.
+TAU_HARD = 1e-9
 
 
 def _point_segment_dist(x, a, b):
@@ -501,11 +510,12 @@ def _certified(joints, cand: Candidates, field, topo: Topology, cfg: RefineConfi
 
 
 def _energy_cand(joints, template, weights, field, cand: Candidates, topo: Topology, cfg: RefineConfig,
-                 soft: float = 0.0):  # fmt: skip
-    """Weighted energy with the candidates' nearest medial distances (soft-min when ``soft`` > 0)."""
+                 soft=None):  # fmt: skip
+    """Weighted energy with the candidates' nearest medial distances (soft-min at temperature ``soft``,
+    a traced scalar, unless None)."""
     child, parent, _, _ = topo.arrays()
     x = _bone_samples(joints, child, parent, cfg)
-    d2 = _soft_nearest_d2_cand(x, cand, soft) if soft > 0 else _nearest_d2_cand(x, cand)
+    d2 = _nearest_d2_cand(x, cand) if soft is None else _soft_nearest_d2_cand(x, cand, soft)
     return jnp.dot(weights, _basis(_pieces(joints, template, field, d2, topo, cfg)))
 
 
@@ -646,9 +656,9 @@ def _solver(cfg: RefineConfig, final: bool = False):
     raise ValueError(f"unknown refinement solver {cfg.solver!r} (bfgs, lbfgs, nonlinear_cg)")
 
 
-def _objective(y, args, topo, cfg, soft=0.0):
-    template, weights, field, cand = args
-    return _energy_cand(y, template, weights, field, cand, topo, cfg, soft)
+def _objective(y, args, topo, cfg):
+    template, weights, field, cand, tau = args
+    return _energy_cand(y, template, weights, field, cand, topo, cfg, tau)
 
 
 @partial(jax.jit, static_argnames=("topo", "cfg"))
@@ -676,51 +686,53 @@ def _refine_core(joints0, template, weights, field, medial, topo: Topology, cfg:
     fn = lambda y, args: _objective(y, args, topo, cfg)  # noqa: E731
     y0 = sg(joints0)
     t_sg, w_sg, f_sg, m_sg = sg(template), sg(weights), sg(field), sg(medial)
-    cand0 = _candidates(y0, m_sg, topo, cfg)
-    cert0 = jnp.all(_certified(y0, cand0, f_sg, topo, cfg))
-    # The start's energy, exact: from the candidates when certified, else by brute force.
-    e0 = jax.lax.cond(
-        cert0,
-        lambda: _energy_cand(y0, t_sg, w_sg, f_sg, cand0, topo, cfg),
-        lambda: jnp.dot(w_sg, _basis(_pieces_exact_nearest(y0, t_sg, f_sg, m_sg, topo, cfg))),
-    )
-    e0_hard = jax.lax.cond(
-        cert0,
-        lambda: _energy_cand(y0, t_sg, w_sg, f_sg, cand0, topo, cfg.hard()),
-        lambda: jnp.dot(w_sg, _basis(_pieces_exact_nearest(y0, t_sg, f_sg, m_sg, topo, cfg.hard()))),
-    )
-    steps0 = jnp.array(0)
-    y_start = y0
-    if cfg.tau_medial > 0:
-        soft_fn = lambda y, args: _objective(y, args, topo, cfg, cfg.tau_medial)  # noqa: E731
-        sol = optx.minimise(soft_fn, solver, y0, args=(t_sg, w_sg, f_sg, cand0), max_steps=cfg.max_steps,
-                            throw=False)  # fmt: skip
-        ok = jnp.all(jnp.isfinite(sol.value))
-        y_start = jnp.where(ok, sol.value, y0)
-        steps0 = sol.stats["num_steps"]
+    soft = cfg.tau_medial > 0
+    tau_hard = jnp.asarray(TAU_HARD, y0.dtype)
+    tau_soft = jnp.asarray(cfg.tau_medial if soft else TAU_HARD, y0.dtype)
+
+    def energies(y, cand):
+        """(smooth, hard) energies with the candidates' nearest medial samples."""
+        return jnp.stack([_energy_cand(y, t_sg, w_sg, f_sg, cand, topo, c) for c in (cfg, cfg.hard())])
+
+    def energies_brute(y):
+        pieces = [_pieces_exact_nearest(y, t_sg, f_sg, m_sg, topo, c) for c in (cfg, cfg.hard())]
+        return jnp.stack([jnp.dot(w_sg, _basis(p)) for p in pieces])
 
     def cond(state):
-        rounds, certified = state[3], state[4]
-        return (rounds < cfg.max_rounds) & ~certified
+        rounds, certified = state[2], state[3]
+        return (rounds < cfg.max_rounds + int(soft)) & ~certified
 
     def body(state):
-        y, cand_here, _, rounds, _, steps, _ = state
-        sol = optx.minimise(fn, solver, y, args=(t_sg, w_sg, f_sg, cand_here), max_steps=cfg.max_steps,
+        y, _, rounds, _, steps, _, e_start, cert_start = state
+        cand = _candidates(y, m_sg, topo, cfg)
+        first = rounds == 0
+        # The start's energies, exact: from the candidates when certified, else by brute force.
+        cert_y = jnp.all(_certified(y, cand, f_sg, topo, cfg))
+        e_y = jax.lax.cond(cert_y | ~first, lambda: energies(y, cand), lambda: energies_brute(y))
+        e_start = jnp.where(first, e_y, e_start)
+        cert_start = jnp.where(first, cert_y, cert_start)
+        continuation = soft & first
+        tau = jnp.where(continuation, tau_soft, tau_hard)
+        sol = optx.minimise(fn, solver, y, args=(t_sg, w_sg, f_sg, cand, tau), max_steps=cfg.max_steps,
                             throw=False)  # fmt: skip
         y1 = jnp.where(jnp.all(jnp.isfinite(sol.value)), sol.value, y)
-        ok = jnp.all(_certified(y1, cand_here, f_sg, topo, cfg))
-        cand_next = _candidates(y1, m_sg, topo, cfg)
-        return (y1, cand_next, cand_here, rounds + 1, ok, steps + sol.stats["num_steps"], sol.result._value)
+        ok = jnp.all(_certified(y1, cand, f_sg, topo, cfg)) & ~continuation
+        steps = steps + sol.stats["num_steps"]
+        return (y1, cand, rounds + 1, ok, steps, sol.result._value, e_start, cert_start)
 
-    cand_s = _candidates(y_start, m_sg, topo, cfg) if cfg.tau_medial > 0 else cand0
+    cand_shape = jax.eval_shape(lambda: _candidates(y0, m_sg, topo, cfg))
+    cand_init = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), cand_shape)
     result0 = jnp.asarray(optx.RESULTS.successful._value)
-    init = (y_start, cand_s, cand_s, jnp.array(0), jnp.array(False), steps0, result0)
-    y_f, _, cand, rounds, certified, steps, result = jax.lax.while_loop(cond, body, init)
+    e_init = jnp.zeros(2, y0.dtype)
+    init = (y0, cand_init, jnp.array(0), jnp.array(False), jnp.array(0), result0, e_init, jnp.array(False))
+    y_f, cand, rounds, certified, steps, result, e_start, cert0 = jax.lax.while_loop(cond, body, init)
+    e0, e0_hard = e_start[0], e_start[1]
+    rounds = rounds - int(soft)
     finite = jnp.all(jnp.isfinite(y_f))
     if differentiable:
         # From the minimiser, same candidates, implicit adjoint in the args (template, weights...).
         sol = optx.minimise(
-            fn, _solver(cfg, final=True), sg(y_f), args=(template, weights, field, cand),
+            fn, _solver(cfg, final=True), sg(y_f), args=(template, weights, field, cand, tau_hard),
             max_steps=cfg.final_max_steps, throw=False, adjoint=optx.ImplicitAdjoint(),
         )  # fmt: skip
         finite = jnp.all(jnp.isfinite(sol.value))
@@ -728,10 +740,10 @@ def _refine_core(joints0, template, weights, field, medial, topo: Topology, cfg:
         steps = steps + sol.stats["num_steps"]
         result = sol.result._value
         certified = certified & jnp.all(_certified(sg(y_f), cand, f_sg, topo, cfg))
-    e_f = _energy_cand(sg(y_f), t_sg, w_sg, f_sg, cand, topo, cfg)
+    e_f, e_f_hard = energies(sg(y_f), cand)
     keep = finite & (e_f <= e0)
     out = jnp.where(keep, y_f, joints0)
-    e_out_hard = jnp.where(keep, _energy_cand(sg(y_f), t_sg, w_sg, f_sg, cand, topo, cfg.hard()), e0_hard)
+    e_out_hard = jnp.where(keep, e_f_hard, e0_hard)
     report = {
         "result": result,
         "steps": steps,
