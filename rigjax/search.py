@@ -42,6 +42,7 @@ from __future__ import annotations
 import heapq
 import math
 import time
+import weakref
 from dataclasses import dataclass
 
 import jax
@@ -198,6 +199,25 @@ def split_paths(graph, reduced, sites) -> np.ndarray:
 
 
 _WARM: set = set()
+# Device copies of what does not change between meshes: skeleton arrays (per ReducedSkeleton
+# object), penalty constants and weights (per value). Graph arrays are rebuilt for every call.
+_SKELETONS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_PARAMS: dict = {}
+_WEIGHTS: dict = {}
+
+
+def _cached(store, key, make):
+    try:
+        return store[key]
+    except (KeyError, TypeError):
+        value = make()
+    try:
+        if isinstance(store, dict) and len(store) > 64:
+            store.clear()
+        store[key] = value
+    except TypeError:
+        pass
+    return value
 
 
 class _Problem:
@@ -211,10 +231,12 @@ class _Problem:
         if w.shape != (9,) or not np.all(np.isfinite(w)) or np.any(w < 0):
             raise ValueError(f"weights must be 9 finite non-negative numbers, got {w!r}")
         self.w = w
-        self.weights = jax.device_put(w)
+        self.weights = _cached(_WEIGHTS, w.tobytes(), lambda: jax.device_put(w))
         self.ga = P.graph_arrays(graph)
-        self.sa = P.skel_arrays(reduced)
-        self.pp = P.penalty_params(self.params)
+        self.sa = _cached(_SKELETONS, reduced, lambda: P.skel_arrays(reduced))
+        keys = ("dist_play_factor", "double_min_radius", "nomatch", "reject_value", "single_term_cap")
+        pkey = tuple(float(self.params[k]) for k in keys)
+        self.pp = _cached(_PARAMS, pkey, lambda: P.penalty_params(self.params))
         self.C = reduced.n_joints
         self.parent = np.asarray(reduced.c_parent)
         self.cands = cands if cands is not None else candidate_sites(graph, reduced, self.params, hints)

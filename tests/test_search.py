@@ -261,6 +261,17 @@ def test_heuristic_is_admissible(seed):
     assert checked > 0 and best is not None
 
 
+@pytest.mark.parametrize("name", ["quadruped", "horse", "centaur"])
+def test_other_builtin_skeletons_embed_into_their_own_stick_figure(name):
+    red = reduce_skeleton(load_skeleton(name))
+    g = stick_graph(np.random.default_rng(4), red, per_bone=2, jitter=0.005, extra=0)
+    e = search.discrete_embed(g, red)
+    exact = search.discrete_embed(g, red, beam_width=0)
+    assert e.joints.shape == (red.full.n_joints, 3) and e.penalty < 1
+    assert exact.penalty <= e.penalty + 1e-12
+    assert search.score_embedding(g, red, exact.sites)[0] == pytest.approx(exact.penalty, rel=1e-12)
+
+
 # ----------------------------------------------------------------------------------------------
 # Hints and failures
 
