@@ -275,13 +275,6 @@ class _Problem:
             self._call(P.static_table, z + 1, z, z - 1)
             states = np.full((self.state_pad, C), -1, np.int32)
             self._call(P.score_pairs, states, z, z + 1, z - 1, np.full(size, np.inf), np.zeros(size))
-        B = P.bucket(C - 1, 8)
-        self._call(
-            P.score_candidates,
-            np.zeros(B, np.int32),
-            np.full((B, C), -1, np.int32),
-            np.full((B, 1), -1, np.int32),
-        )
         _WARM.add(key)
 
     def _launch(self, fn, *args, **kw):
