@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from ._config import penalty_weights, read_toml
-from .errors import RefinementError, RigError, SkinningError
+from .errors import EmbeddingError, RefinementError, RigError, SkinningError
 from .mesh import Mesh, load_mesh
 from .skeleton import Skeleton, load_skeleton, reduce_skeleton
 
@@ -252,10 +252,18 @@ def _embed(m, skel, weights, overrides, hints, beam_width, refine, stages, repor
     reduced = reduce_skeleton(skel)
     if hints:
         hints = {k: _hint_to_normalized(m, v) for k, v in hints.items()}
-    emb = stages.run(
-        "discrete", discrete_embed, disc.graph, reduced, np.asarray(weights["discrete"]),
-        beam_width=beam_width, hints=hints, params=overrides.get("embedding"),
-    )
+    if disc.graph.n == 0:
+        raise EmbeddingError(
+            f"{m.source}: no interior spheres (the shape is thinner than the field tolerance everywhere)",
+            joint=skel.names[0], best_penalty=0.0,
+        )
+    try:
+        emb = stages.run(
+            "discrete", discrete_embed, disc.graph, reduced, np.asarray(weights["discrete"]),
+            beam_width=beam_width, hints=hints, params=overrides.get("embedding"),
+        )
+    except EmbeddingError as e:
+        raise EmbeddingError(f"{m.source}: {e}", joint=e.joint, best_penalty=e.best_penalty) from None
     report["discrete"] = {
         "sites": emb.sites, "penalty": emb.penalty, "basis": emb.basis, **dict(emb.report)
     }

@@ -118,3 +118,16 @@ def test_full_pipeline_on_procedural_biped(biped, tmp_path):
     rep = r.report
     assert {"discretize", "discrete", "refine", "attach", "total"} <= set(rep["timings"])
     assert rep["discrete"]["penalty"] < 1.0
+
+
+def test_thin_shape_fails_with_a_clear_error(tmp_path):
+    import trimesh
+
+    from rigjax import EmbeddingError
+    from rigjax.procedural import make_box
+
+    V, F = make_box(extents=(1.0, 1.0, 0.001))
+    path = tmp_path / "plate.obj"
+    trimesh.Trimesh(V, F, process=False).export(path)
+    with pytest.raises(EmbeddingError, match="plate.obj: no interior spheres"):
+        rig(path)
