@@ -18,13 +18,20 @@ with the released code's forms (pinocchio-notes §1.9):
 * **symmetry** (bones with ``symmetric[i] = j != -1``): ``max(1.05, distSq / (0.001 + sSq),
   sSq / (0.001 + distSq))`` with sSq the unprojected squared length of bone j.
 
+``smooth=False`` (every temperature 0) evaluates exactly these forms: at the original's discrete
+embeddings it reproduces the first logged ``E =`` of ``X_log.txt`` to all printed digits (27.2883 for
+test.obj, 30.7193 cheb, 34.9674 Model1, with rigjax's own field and medial samples).
+
 **Smoothing.** The kinks that stall a gradient method are replaced by smooth versions with
 temperatures from ``[refine]`` (a temperature of 0 gives the original hard form back exactly):
 ``max``/``min`` by log-sum-exp (``tau_distance`` on distances, ``tau_ratio`` on the ratio floors), the
 dead-zone step by a logistic gate (``tau_gate``), the angle near 0 by
 ``atan2(sqrt(|a x b|^2 + tau_angle^2 |a|^2 |b|^2), a.b)`` and the x10 switch by
-``1 + 9 sigmoid(-cos / tau_flip)``. The differences are bounded (proved in the comments of
-:func:`smoothing_bound`, which evaluates the bound at given joints, and tested):
+``1 + 9 sigmoid(-cos / tau_flip)``; the orientation term is not skipped for a bone exactly
+perpendicular to its template (only for a zero-length one): the skip is an isolated well a gradient
+method falls into, and a planar discrete embedding (test.obj: z = 0.5 everywhere) starts in it for
+both feet. How far the smoothed value can be from the hard one (proofs in :func:`smoothing_bound`,
+which evaluates the bound at given joints; tested at random configurations):
 
 * a smooth max/min of n terms is within ``tau log n`` of the hard one, so ``|v' - v| <= tau_distance
   log 2``, the length term is within ``[0, tau_ratio log 2]`` and the symmetry term within
@@ -35,24 +42,36 @@ dead-zone step by a logistic gate (``tau_gate``), the angle near 0 by
   ``sigmoid(-|v - a| / tau_gate)`` (relative to ``v^2``), the switch by ``9 sigmoid(-|cos| / tau_flip)``
   (relative to the cube), i.e. exponentially little away from the switching point.
 
-**Nearest medial sample.** Brute force over all M (up to ~33k) samples for 170 points costs 15-50 ms
-per energy and gradient on this CPU, too slow for a solver. Instead each bone gets the ``K``
-(``candidates``) medial samples nearest to its segment (one top-k per round); a sample ``x`` of the
-bone is *certified* exact when ``min(d_found, cap') <= R - dseg(x)``, with ``R`` the segment distance
-of the first excluded medial sample and ``dseg(x)`` the distance of ``x`` from the segment the set
-was built for (an excluded sample is then at least ``R - dseg(x)`` away). Rounds (candidates at the
-current joints, then a solve) repeat until every sample is certified or ``max_rounds``; the hard
-nearest-point ``min`` is kept (its kinks are concave, so minima do not sit on them).
+Measured with the defaults at the refined joints of the dev meshes: bound 0.28-0.75 (2-5 % of E,
+mostly the dead-zone gate of samples near v = 0.003), actual ``|E_smooth - E_hard|`` 0.0002-0.065.
 
-**Solver.** optimistix BFGS with the Cauchy termination of ``rtol``/``atol`` (``[refine]``). Measured
-on the dev meshes (``benchmarks/bench_refine.py --solvers``, see the lead's report) BFGS reached the
-lowest energies in the fewest energy evaluations; LBFGS was close but took more steps, NonlinearCG
-needed several times more steps and stopped at higher energies on some meshes.
+**Nearest medial sample.** Brute force over all M (6k-33k) samples for the 170 bone samples costs
+15-50 ms per energy and gradient on this CPU (f64; 7-15 ms in f32), too slow inside a solver. Instead
+candidate sets are built by bisection on counts (a top-k over M is ~8x slower on CPU): a pool of at
+most ``candidates`` samples nearest to each bone segment, then, per group of consecutive bone
+samples, at most ``group_candidates`` of the pool nearest to the group's segment (energy and
+gradient 0.5 ms instead of 1.1 ms for the bone pools alone). A sample is *certified* when the
+found distance cannot be beaten by a missing medial sample (see :func:`_certified`); rounds
+(candidates at the current joints, then a solve) repeat until every sample is certified or
+``max_rounds``. The hard nearest-point ``min`` is kept in the energy (its kinks are concave, minima
+do not sit on them), but the first round is a **continuation** with a soft-min at ``tau_medial``:
+the nearest-point distance to the noisy medial cloud has many shallow local minima. Without it the
+final energy depended on the solver's path (spread over 5 objective scalings 0.24-0.64 on test and
+Model1/2/8) and ended above the energy at the original's refined joints on 2 of 10 dev meshes; with
+it the spread is 0.007-0.27 and every run ends below.
 
-**Differentiation.** A last solve starts from the rounds' minimiser with the certified candidates and
-``ImplicitAdjoint``: ``jax.grad`` of any loss on the refined joints with respect to the weights and the
-template goes through the implicit function theorem (the rounds themselves are under
-``stop_gradient``; the gradient with respect to the start joints is zero by design).
+**Solver.** optimistix LBFGS (history 30) with the Cauchy termination of ``rtol``/``atol``
+(``[refine]``). Measured on the 10 dev meshes (``benchmarks/bench_refine.py --solvers lbfgs bfgs
+nonlinear_cg``, after compilation, this 2-core machine): LBFGS median 0.13 s and 93-305 steps;
+BFGS 0.68 s, 1000-2000 steps (its unscaled identity start takes dozens of steps to learn the 1e4
+curvature of the surface term); NonlinearCG 0.39 s, 660-1420 steps. Final energies differ by
+less than 0.3 between the three (none systematically lower); LBFGS is the fastest by 3-5x.
+
+**Differentiation.** ``refine_joints`` ends with a last solve from the rounds' minimiser with the
+certified candidates, tight ``final_rtol``/``final_atol`` and ``ImplicitAdjoint``: ``jax.grad`` of any
+loss on the refined joints with respect to the weights and the template goes through the implicit
+function theorem (the rounds are under ``stop_gradient``; the gradient with respect to the start
+joints is zero by design). It is only locally valid: the argmin can switch between local minima.
 """
 
 from __future__ import annotations
@@ -629,7 +648,8 @@ def smoothing_bound(
 
     Returns ``(bound on the weighted energy, (4,) bounds per unweighted term)``. Away from the two
     switching points (``v`` near the dead zone 0.003, ``cos`` near 0) the bound is of the order of
-    the temperatures: for the default ``[refine]`` and the human skeleton about 0.1 + 0.002 per bone.
+    the temperatures; with the defaults, the human skeleton at refined joints of the dev meshes
+    0.28-0.75 (mostly the gate of samples near the dead zone).
     """
     topo = topology(parents, symmetric)
     cfg = refine_config(params)
@@ -702,15 +722,16 @@ def _refine_core(joints0, template, weights, field, medial, topo: Topology, cfg:
         rounds, certified = state[2], state[3]
         return (rounds < cfg.max_rounds + int(soft)) & ~certified
 
+    # The start's energies, exact: from the candidates when certified, else by brute force (once;
+    # under vmap both branches run, so it stays out of the loop).
+    cand0 = _candidates(y0, m_sg, topo, cfg)
+    cert0 = jnp.all(_certified(y0, cand0, f_sg, topo, cfg))
+    e_start = jax.lax.cond(cert0, lambda: energies(y0, cand0), lambda: energies_brute(y0))
+
     def body(state):
-        y, _, rounds, _, steps, _, e_start, cert_start = state
-        cand = _candidates(y, m_sg, topo, cfg)
+        y, cand_prev, rounds, _, steps, _ = state
         first = rounds == 0
-        # The start's energies, exact: from the candidates when certified, else by brute force.
-        cert_y = jnp.all(_certified(y, cand, f_sg, topo, cfg))
-        e_y = jax.lax.cond(cert_y | ~first, lambda: energies(y, cand), lambda: energies_brute(y))
-        e_start = jnp.where(first, e_y, e_start)
-        cert_start = jnp.where(first, cert_y, cert_start)
+        cand = jax.lax.cond(first, lambda: cand_prev, lambda: _candidates(y, m_sg, topo, cfg))
         continuation = soft & first
         tau = jnp.where(continuation, tau_soft, tau_hard)
         sol = optx.minimise(fn, solver, y, args=(t_sg, w_sg, f_sg, cand, tau), max_steps=cfg.max_steps,
@@ -718,14 +739,11 @@ def _refine_core(joints0, template, weights, field, medial, topo: Topology, cfg:
         y1 = jnp.where(jnp.all(jnp.isfinite(sol.value)), sol.value, y)
         ok = jnp.all(_certified(y1, cand, f_sg, topo, cfg)) & ~continuation
         steps = steps + sol.stats["num_steps"]
-        return (y1, cand, rounds + 1, ok, steps, sol.result._value, e_start, cert_start)
+        return (y1, cand, rounds + 1, ok, steps, sol.result._value)
 
-    cand_shape = jax.eval_shape(lambda: _candidates(y0, m_sg, topo, cfg))
-    cand_init = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), cand_shape)
     result0 = jnp.asarray(optx.RESULTS.successful._value)
-    e_init = jnp.zeros(2, y0.dtype)
-    init = (y0, cand_init, jnp.array(0), jnp.array(False), jnp.array(0), result0, e_init, jnp.array(False))
-    y_f, cand, rounds, certified, steps, result, e_start, cert0 = jax.lax.while_loop(cond, body, init)
+    init = (y0, cand0, jnp.array(0), jnp.array(False), jnp.array(0), result0)
+    y_f, cand, rounds, certified, steps, result = jax.lax.while_loop(cond, body, init)
     e0, e0_hard = e_start[0], e_start[1]
     rounds = rounds - int(soft)
     finite = jnp.all(jnp.isfinite(y_f))
