@@ -22,13 +22,30 @@ def _cmd_rig(args) -> int:
 
         joints, _ = read_skeleton_out(args.joints)
     r = rig(
-        args.mesh, args.skeleton, config=args.config, joints=joints,
+        args.mesh, args.skeleton, config=args.config, joints=joints, hints=_parse_hints(args.hint),
         beam_width=args.beam_width, verbose=not args.quiet,
     )
     out = r.save(args.out)
     if not args.quiet:
         print(f"rigged {args.mesh} in {r.report['timings']['total']:.2f} s -> {out}/", file=sys.stderr)
     return 0
+
+
+def _parse_hints(items: list[str] | None) -> dict | None:
+    """``NAME=X,Y,Z[,R]`` (input coordinates) -> {name: (x, y, z) | ((x, y, z), r)}."""
+    if not items:
+        return None
+    hints = {}
+    for item in items:
+        name, _, value = item.partition("=")
+        try:
+            nums = [float(v) for v in value.split(",")]
+        except ValueError:
+            nums = []
+        if not name or len(nums) not in (3, 4):
+            raise RigError(f"--hint {item!r}: expected NAME=X,Y,Z or NAME=X,Y,Z,RADIUS")
+        hints[name] = tuple(nums) if len(nums) == 3 else (tuple(nums[:3]), nums[3])
+    return hints
 
 
 def _cmd_animate(args) -> int:
@@ -77,6 +94,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--config", help="TOML with penalty weights and stage overrides")
     r.add_argument("--joints", help="skeleton.out with joint positions: skip embedding and refinement")
     r.add_argument("--beam-width", type=int, default=None, help="discrete search beam (0 = unbounded)")
+    r.add_argument(
+        "--hint", action="append", metavar="NAME=X,Y,Z[,R]",
+        help="pin a joint near a point (input coordinates), optionally within radius R; repeatable",
+    )
     r.add_argument("-q", "--quiet", action="store_true", help="no stage timings on stderr")
     r.set_defaults(func=_cmd_rig)
 

@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+from test_gltf import _validate, validator  # noqa: F401  (the validator fixture)
 
 from rigjax import RigError
 from rigjax.cli import main
@@ -89,6 +90,8 @@ def test_bad_given_joints(biped):
         (["rig", "{mesh}", "--config", "/nonexistent.toml"], "no such configuration file"),
         (["rig", "{mesh}", "--joints", "{bad_joints}"], "skeleton.out"),
         (["animate", "/nonexistent_dir", "walk.txt", "--out", "x.glb"], "not a rig folder"),
+        (["rig", "{mesh}", "--hint", "lhand=1,2"], "expected NAME=X,Y,Z"),
+        (["rig", "{mesh}", "--hint", "octopus=0,0,0"], "octopus"),
     ],
 )
 def test_cli_errors_are_one_line(argv, message, tmp_path, capsys, biped):
@@ -131,3 +134,12 @@ def test_thin_shape_fails_with_a_clear_error(tmp_path):
     trimesh.Trimesh(V, F, process=False).export(path)
     with pytest.raises(EmbeddingError, match="plate.obj: no interior spheres"):
         rig(path)
+
+
+def test_rig_glb_passes_the_khronos_validator(given_rig, tmp_path, validator):  # noqa: F811
+    out = given_rig.save(tmp_path / "rig")
+    anim = save_animation(given_rig, _wave(given_rig), tmp_path / "walk.glb")
+    for path in (out / "rig.glb", anim):
+        report = _validate(validator, path)
+        assert report["issues"]["numErrors"] == 0, report["issues"]["messages"]
+        assert report["info"]["hasSkins"] is True
