@@ -23,7 +23,7 @@ def _cmd_rig(args) -> int:
         joints, _ = read_skeleton_out(args.joints)
     r = rig(
         args.mesh, args.skeleton, config=args.config, joints=joints, hints=_parse_hints(args.hint),
-        beam_width=args.beam_width, verbose=not args.quiet,
+        beam_width=args.beam_width, rotate=_parse_rotate(args.rotate), verbose=not args.quiet,
     )
     out = r.save(args.out)
     if not args.quiet:
@@ -46,6 +46,17 @@ def _parse_hints(items: list[str] | None) -> dict | None:
             raise RigError(f"--hint {item!r}: expected NAME=X,Y,Z or NAME=X,Y,Z,RADIUS")
         hints[name] = tuple(nums) if len(nums) == 3 else (tuple(nums[:3]), nums[3])
     return hints
+
+
+def _parse_rotate(value: str | None):
+    """``AXIS,DEGREES`` (axis x, y or z) -> ("y", -90.0)."""
+    if value is None:
+        return None
+    axis, _, deg = value.partition(",")
+    try:
+        return (axis.strip(), float(deg))
+    except ValueError:
+        raise RigError(f"--rotate {value!r}: expected AXIS,DEGREES such as y,-90") from None
 
 
 def _cmd_animate(args) -> int:
@@ -94,6 +105,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--config", help="TOML with penalty weights and stage overrides")
     r.add_argument("--joints", help="skeleton.out with joint positions: skip embedding and refinement")
     r.add_argument("--beam-width", type=int, default=None, help="discrete search beam (0 = unbounded)")
+    r.add_argument(
+        "--rotate", metavar="AXIS,DEG",
+        help="rotate the mesh before rigging (e.g. y,-90 for a character facing +x); outputs keep its frame",
+    )
     r.add_argument(
         "--hint", action="append", metavar="NAME=X,Y,Z[,R]",
         help="pin a joint near a point (input coordinates), optionally within radius R; repeatable",

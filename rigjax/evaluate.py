@@ -509,7 +509,12 @@ def load_ground_truth(
     new_par, attached = _attach_pieces(P[keep], new_par)
     kn = [names[i] for i in keep]
     corr = {str(k): (None if v in ("", None) else str(v)) for k, v in cfg.get("joints", {}).items()}
-    rot = cfg.get("input_rotation", {}).get("matrix")
+    rot_cfg = cfg.get("input_rotation", {})
+    rot = rot_cfg.get("matrix")
+    if rot is None and "axis" in rot_cfg:
+        from .pipeline import rotation_matrix
+
+        rot = rotation_matrix((rot_cfg["axis"], float(rot_cfg["degrees"])))
     Ws = W[:, keep]
     s = Ws.sum(axis=1, keepdims=True)
     return GroundTruth(
@@ -673,7 +678,7 @@ def run_eval(split: str, skeleton=None, config=None, out=None) -> int:
                 row["status"] = "skipped: no template (no correspondence config)"
                 rows.append(row)
                 continue
-            r = pipeline.rig(gt.mesh_path, sk, config=config)
+            r = pipeline.rig(gt.mesh_path, sk, config=config, rotate=gt.input_rotation)
             weights = np.asarray(r.weights, dtype=np.float64)
             idx = np.asarray(r.mesh.input_to_mesh, dtype=np.int64)
             pw = np.where(idx[:, None] >= 0, weights[np.maximum(idx, 0)], 0.0)

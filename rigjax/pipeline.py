@@ -187,6 +187,7 @@ def rig(
     hints: dict | None = None,
     beam_width: int | None = None,
     refine: bool = True,
+    rotate=None,
     verbose: bool = False,
 ) -> Rig:
     """Rig a character.
@@ -201,6 +202,10 @@ def rig(
     hints : optional ``{joint name: (x, y, z) | ((x, y, z), radius)}`` in input coordinates.
     beam_width : beam of the discrete search (``0`` = unbounded); default from the config.
     refine : run the continuous refinement (default True).
+    rotate : optional rotation applied to the mesh before rigging, like Pinocchio's ``-rot``, for a
+        character that does not stand y-up facing +z: a (3, 3) matrix R (rigs ``V @ R.T``) or
+        ``(axis, degrees)`` with axis ``"x" | "y" | "z"`` or a 3-vector. The rig is given back in
+        the mesh's own frame.
     verbose : print stage timings on stderr.
     """
     stages = _Stages(verbose)
@@ -224,12 +229,24 @@ def rig(
             )
         joints_n = m.to_normalized(J)
         field_ = None
+        work = m
     else:
-        joints_n, field_ = _embed(m, skel, weights, overrides, hints, beam_width, refine, stages, report)
+        R = rotation_matrix(rotate)
+        work = m
+        if R is not None:
+            from .mesh import mesh_from_arrays
+
+            work = mesh_from_arrays(m.input_vertices @ R.T, m.faces, source=m.source)
+            if work.n_vertices != m.n_vertices or len(work.faces) != len(m.faces):
+                raise RigError(f"{m.source}: the rotated mesh does not keep its vertices")
+            report["rotation"] = R
+            if hints:
+                hints = {k: _rotate_hint(v, R) for k, v in hints.items()}
+        joints_n, field_ = _embed(work, skel, weights, overrides, hints, beam_width, refine, stages, report)
     from .skin import bone_heat
 
     w, skin_report = stages.run(
-        "attach", bone_heat, m, joints_n, skel.parents, field=field_, params=overrides.get("skin")
+        "attach", bone_heat, work, joints_n, skel.parents, field=field_, params=overrides.get("skin")
     )
     w = np.asarray(w, dtype=np.float64)
     if not np.all(np.isfinite(w)) or (w < 0).any():
@@ -237,7 +254,39 @@ def rig(
     report["skin"] = skin_report
     stages.total()
     report["timings"] = stages.timings
-    return Rig(m, skel, m.to_input(joints_n), w, report)
+    joints_in = work.to_input(joints_n)
+    if work is not m:
+        joints_in = joints_in @ report["rotation"]  # back to the mesh's own frame
+    return Rig(m, skel, joints_in, w, report)
+
+
+def rotation_matrix(rotate) -> np.ndarray | None:
+    """(3, 3) rotation from a matrix or ``(axis, degrees)``; None stays None."""
+    if rotate is None:
+        return None
+    if isinstance(rotate, tuple | list) and len(rotate) == 2 and not np.ndim(rotate[1]):
+        axis, deg = rotate
+        if isinstance(axis, str):
+            if axis.lower() not in ("x", "y", "z"):
+                raise RigError(f"rotation axis must be x, y, z or a 3-vector, got {axis!r}")
+            axis = np.eye(3)["xyz".index(axis.lower())]
+        a = np.asarray(axis, dtype=np.float64)
+        if a.shape != (3,) or not np.linalg.norm(a) > 0 or not np.isfinite(float(deg)):
+            raise RigError(f"bad rotation {rotate!r}: need (axis, degrees)")
+        a = a / np.linalg.norm(a)
+        t = np.radians(float(deg))
+        K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+        return np.eye(3) + np.sin(t) * K + (1 - np.cos(t)) * K @ K
+    R = np.asarray(rotate, dtype=np.float64)
+    if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+        raise RigError("rotate must be a proper 3x3 rotation matrix or (axis, degrees)")
+    return R
+
+
+def _rotate_hint(v, R):
+    if isinstance(v, tuple | list) and len(v) == 2 and np.ndim(v[0]) == 1:
+        return (tuple(np.asarray(v[0], float) @ R.T), v[1])
+    return tuple(np.asarray(v, float) @ R.T)
 
 
 def _embed(m, skel, weights, overrides, hints, beam_width, refine, stages, report):

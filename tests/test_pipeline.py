@@ -143,3 +143,20 @@ def test_rig_glb_passes_the_khronos_validator(given_rig, tmp_path, validator):  
         report = _validate(validator, path)
         assert report["issues"]["numErrors"] == 0, report["issues"]["messages"]
         assert report["info"]["hasSkins"] is True
+
+
+def test_rotated_input_rigs_like_the_upright_one(biped):
+    """A character facing +x rigged with rotate=("y", -90) matches the upright rig, rotated."""
+    from rigjax.mesh import mesh_from_arrays
+    from rigjax.pipeline import rotation_matrix
+
+    R = rotation_matrix(("y", 90.0))  # upright (faces +z) -> faces +x
+    sideways = mesh_from_arrays(biped.vertices @ R.T, biped.faces, source="<sideways>")
+    r = rig(sideways, "human", rotate=("y", -90.0))
+    truth = biped.joints @ R.T
+    height = np.ptp(biped.vertices, axis=0).max()
+    err = np.linalg.norm(r.joints - truth, axis=1) / height
+    assert np.median(err) < 0.05 and err.max() < 0.15, err
+    np.testing.assert_allclose(rotation_matrix(("y", -90.0)) @ R, np.eye(3), atol=1e-12)
+    with pytest.raises(RigError, match="rotation axis"):
+        rotation_matrix(("w", 10.0))
