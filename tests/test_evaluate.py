@@ -145,7 +145,7 @@ def test_run_eval_rows_and_failures(monkeypatch, capsys, tmp_path):
             return ev.GroundTruth(**{**gt.__dict__, "model": "odd", "template": None})
         return gt
 
-    def fake_rig(mesh, skeleton, config=None):
+    def fake_rig(mesh, skeleton, config=None, rotate=None):
         assert skeleton == "human"
         if fake_rig.calls == 1:
             fake_rig.calls += 1
@@ -288,7 +288,7 @@ def test_run_eval_dev_split_with_reference_rigs(monkeypatch, capsys):
     require_shared("corpus", "rigged")
     refs = {m: _reference(m) for m in ("cesium_man", "fox")}
 
-    def fake_rig(mesh, skeleton, config=None):
+    def fake_rig(mesh, skeleton, config=None, rotate=None):
         for _ref, gt, pj, pp, names, PW in refs.values():
             if mesh == gt.mesh_path:
                 assert skeleton == gt.template
