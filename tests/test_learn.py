@@ -1,0 +1,209 @@
+"""Weight learning: the structured hinge (vs brute force and finite differences), max-margin on procedural
+characters, the refinement-weight gradient (vs central differences), the CLI core's weights TOML."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rigjax import learn
+from rigjax._config import CONFIG_DIR, penalty_weights
+from rigjax.errors import ConfigError
+
+DISCRETE = CONFIG_DIR / "learn" / "discrete.toml"
+REFINE = CONFIG_DIR / "learn" / "refine.toml"
+VAR = 0.15  # the configs' [data] variation: the examples are shared with run_learn's (module cache)
+
+
+def random_pool(rng, N=3, K=5):
+    phi_good = rng.uniform(0, 1, (N, 9))
+    phi = rng.uniform(0, 1.5, (N, K, 9))
+    delta = rng.uniform(0.01, 0.1, (N, K))
+    mask = rng.uniform(size=(N, K)) < 0.8
+    mask[:, 0] = True
+    weight = rng.uniform(0.5, 2.0, N)
+    return learn.Pool(*(jnp.asarray(x) for x in (phi_good, phi, delta, mask, weight)))
+
+
+def brute_loss(w, pool, hyper):
+    pg, ph, de, mk, wt = (np.asarray(x) for x in pool)
+    xis = []
+    for n in range(len(pg)):
+        best = 0.0
+        for k in range(ph.shape[1]):
+            if mk[n, k]:
+                best = max(best, de[n, k] - sum(w[d] * (ph[n, k, d] - pg[n, d]) for d in range(9)))
+        xis.append(min(best, hyper.slack_cap))
+    over = [max(0.0, float(pg[n] @ w) - hyper.budget_target) for n in range(len(pg))]
+    hinge = sum(a * b for a, b in zip(wt, xis)) / wt.sum()
+    budget = sum(a * b for a, b in zip(wt, over)) / wt.sum()
+    return hyper.lam * float(w @ w) + hinge + hyper.budget_weight * budget
+
+
+@pytest.mark.parametrize("cap", [math.inf, 0.15])
+def test_margin_loss_bruteforce_and_gradient(cap):
+    rng = np.random.default_rng(0)
+    pool = random_pool(rng)
+    hyper = learn.Hyper(0.01, 0.8, 1.0, cap)
+    f = jax.jit(lambda w: learn.margin_loss(w, pool, hyper)[0])
+    g = jax.jit(jax.grad(f))
+    for _ in range(5):
+        w = rng.uniform(0, 0.1, 9)
+        assert float(f(jnp.asarray(w))) == pytest.approx(brute_loss(w, pool, hyper), rel=1e-12, abs=1e-14)
+        eps = 1e-6  # piecewise linear + quadratic: exact away from kinks
+        fd = [
+            (brute_loss(w + eps * e, pool, hyper) - brute_loss(w - eps * e, pool, hyper)) / (2 * eps)
+            for e in np.eye(9)
+        ]
+        np.testing.assert_allclose(np.asarray(g(jnp.asarray(w))), fd, rtol=1e-6, atol=1e-8)
+
+
+def test_margin_loss_masks_and_separable_pool():
+    rng = np.random.default_rng(1)
+    pool = random_pool(rng)
+    hyper = learn.Hyper(0.0, 100.0, 1.0)
+    # a masked competitor changes nothing, however violated
+    mask = np.asarray(pool.mask).copy()
+    k = int(np.flatnonzero(~mask[0])[0]) if (~mask[0]).any() else None
+    if k is not None:
+        delta = np.asarray(pool.delta).copy()
+        delta[0, k] = 1e6
+        p2 = pool._replace(delta=jnp.asarray(delta))
+        w = jnp.full(9, 0.05)
+        assert float(learn.margin_loss(w, p2, hyper)[0]) == float(learn.margin_loss(w, pool, hyper)[0])
+    # competitors worse in every feature: large enough weights separate them, the fit finds them
+    pg = np.zeros((2, 9))
+    ph = np.full((2, 3, 9), 0.5)
+    sep = learn.Pool(
+        jnp.asarray(pg), jnp.asarray(ph), jnp.full((2, 3), 0.1), jnp.ones((2, 3), bool), jnp.ones(2)
+    )
+    w0 = jnp.zeros(9)
+    l0 = float(learn.margin_loss(w0, sep, hyper)[0])
+    w, losses = learn.fit_weights(w0, sep, hyper, 0.01, 200, "adam")
+    assert l0 == pytest.approx(0.1)
+    assert float(learn.margin_loss(w, sep, hyper)[0]) < 1e-6
+    assert np.all(np.asarray(w) >= 0)
+
+
+def test_fit_weights_projected_and_not_worse():
+    rng = np.random.default_rng(2)
+    pool = random_pool(rng, N=4, K=6)
+    hyper = learn.Hyper(0.01, 0.8, 1.0)
+    w0 = jnp.asarray(rng.uniform(0, 0.05, 9))
+    w, losses = learn.fit_weights(w0, pool, hyper, 0.003, 100, "adam")
+    assert losses.shape == (100,)
+    assert np.all(np.asarray(w) >= 0)
+    assert float(learn.margin_loss(w, pool, hyper)[0]) <= float(learn.margin_loss(w0, pool, hyper)[0])
+
+
+def test_structured_loss_hand_cases():
+    class G:
+        centres = np.array([[0.0, 0, 0], [0.02, 0, 0], [0.1, 0, 0], [0.0, 0.2, 0]])
+
+    good = np.array([0, 3])
+    assert learn.structured_loss(G, good, good, 0.05) == 0.0
+    assert learn.structured_loss(G, good, [1, 3], 0.05) == 0.0  # 0.02 < tau: counts as correct
+    assert learn.structured_loss(G, good, [2, 3], 0.05) == 0.5
+    assert learn.structured_loss(G, good, [2, 3], 0.05, kind="max") == 1.0
+    assert learn.structured_loss(G, good, [1, 3], 0.05, shape="ramp") == pytest.approx(0.2)
+    with pytest.raises(ConfigError):
+        learn.structured_loss(G, good, good, 0.05, kind="median")
+
+
+def test_dev_only_and_config_errors(tmp_path):
+    with pytest.raises(ConfigError, match="never learn on test"):
+        learn.reference_example("Model9")
+    with pytest.raises(ConfigError, match="never learn on test"):
+        learn.rigged_example("rigged_figure")
+    with pytest.raises(ConfigError, match="unknown data source"):
+        learn.build_examples({"sources": ["web"]})
+    with pytest.raises(ConfigError, match="no variant"):
+        learn.load_config(DISCRETE, variant="huge")
+    with pytest.raises(ConfigError, match="what must be"):
+        learn.run_learn("skin", DISCRETE)
+    bad = tmp_path / "bad.toml"
+    bad.write_text(
+        '[data]\nsources = ["procedural"]\nbiped_seeds = [1]\nvariation = 0.15\n[learn]\nmargin = "x"\n'
+    )
+    with pytest.raises(ConfigError, match="margin must be float"):
+        learn.run_learn("discrete", bad, tmp_path / "o.toml", progress=False)
+
+
+def test_learn_discrete_procedural_beats_uniform():
+    """Three procedural bipeds: the loss on the working sets decreases and the learned weights
+    embed at least as many correctly as the uniform start (which fails two of them)."""
+    exs = [learn.procedural_example("biped", s, VAR) for s in (1, 2, 3)]
+    cfg = learn.load_config(DISCRETE, overrides={"learn": {"iterations": 4, "inner_steps": 100}})
+    res = learn.learn_discrete(exs, cfg)
+    assert res.weights.shape == (9,) and np.all(res.weights >= 0)
+    assert np.all(res.initial == res.initial[0])
+    assert len(res.curve) == 5
+    assert all(r["loss_fit"] <= r["loss"] + 1e-12 for r in res.curve[:-1])
+    assert res.extra["loss_final"] < res.extra["loss_initial"]
+    tau = cfg["learn"]["tau"]
+    uni = learn.evaluate_discrete(exs, res.initial, tau)
+    new = learn.evaluate_discrete(exs, res.weights, tau)
+    assert uni["n_correct"] < len(exs)  # the uniform weights fail somewhere (else the test shows nothing)
+    assert new["n_correct"] > uni["n_correct"]
+
+
+def test_run_learn_discrete_writes_weights_toml(tmp_path, capsys):
+    out = tmp_path / "w.toml"
+    res = learn.run_learn("discrete", DISCRETE, out, variant="small", progress=False)
+    w = penalty_weights(out)
+    np.testing.assert_allclose(w["discrete"], res.weights, rtol=1e-5)
+    np.testing.assert_allclose(w["refine"], learn.paper_weights()["refine"])
+    text = out.read_text()
+    assert "names = [" in text and "rigjax learn discrete" in text
+    res2 = learn.run_learn("discrete", DISCRETE, None, variant="small", progress=False)
+    assert "[discrete]" in capsys.readouterr().out
+    np.testing.assert_allclose(res2.weights, res.weights)  # deterministic
+
+
+def small_refine_params():
+    return learn.load_config(REFINE, variant="small")["refine_params"]
+
+
+def test_refine_gradient_matches_central_differences():
+    """Implicit-adjoint gradient of the joint error w.r.t. the log-weights vs central differences.
+
+    The whole refinement (candidate rounds, continuation, hard nearest-medial kinks) is only piecewise
+    smooth in the weights; the gradient describes one tight solve with fixed candidates, so the check
+    runs that (``[small] refine_params``), started next to its minimum. Kinks make single step sizes
+    unreliable: the best of three must agree."""
+    ex = learn.procedural_example("biped", 1, VAR)
+    params = small_refine_params()
+    theta = np.log(learn.paper_weights()["refine"])
+    _, _, j1, res = learn.refine_loss(ex, theta, params=params)
+    assert res == 0
+    js = j1 + np.random.default_rng(0).normal(scale=1e-4, size=j1.shape)
+    v, g, j2, res = learn.refine_loss(ex, theta, joints0=js, params=params)
+    assert res == 0 and np.abs(j2 - j1).max() < 1e-3
+    errs = []
+    for eps in (3e-3, 1e-3, 3e-4):
+        fd = np.array(
+            [
+                (
+                    learn.refine_loss(ex, theta + eps * e, joints0=js, params=params)[0]
+                    - learn.refine_loss(ex, theta - eps * e, joints0=js, params=params)[0]
+                )
+                / (2 * eps)
+                for e in np.eye(4)
+            ]
+        )
+        errs.append(np.abs(fd - g).max() / np.abs(g).max())
+    assert min(errs) < 0.05, errs
+    assert abs(g.sum()) < 0.05 * np.abs(g).max()  # the energy's scale does not move its minimiser
+
+
+def test_run_learn_refine_small_writes_toml(tmp_path):
+    out = tmp_path / "r.toml"
+    res = learn.run_learn("refine", REFINE, out, variant="small", progress=False)
+    w = penalty_weights(out)
+    np.testing.assert_allclose(w["refine"], res.weights, rtol=1e-5)
+    np.testing.assert_allclose(w["discrete"], learn.paper_weights()["discrete"])
+    assert len(res.curve) == 3 and all(np.isfinite(r["loss"]) for r in res.curve)
+    assert np.mean(np.log(res.weights)) == pytest.approx(np.mean(np.log(learn.paper_weights()["refine"])))
+    assert res.curve[res.extra["selected"]]["loss"] == min(r["loss"] for r in res.curve)
