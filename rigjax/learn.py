@@ -166,6 +166,12 @@ def _make(name, source, skel_name, disc, gt_full=None, mask=None, target=None, g
 _CACHE: dict = {}
 
 
+def clear_cache() -> None:
+    """Forget the examples (discretizations), start embeddings and padded medial samples kept by
+    this module (they are reused across learners and evaluations in one process)."""
+    _CACHE.clear()
+
+
 def _cached(key, make):
     if key not in _CACHE:
         _CACHE[key] = make()

@@ -131,6 +131,14 @@ def test_dev_only_and_config_errors(tmp_path):
         learn.run_learn("discrete", bad, tmp_path / "o.toml", progress=False)
 
 
+def test_cli_learn_error_is_one_line(tmp_path, capsys):
+    from rigjax.cli import main
+
+    assert main(["learn", "discrete", "--config", str(tmp_path / "nope.toml")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("rigjax learn: error:") and "no such configuration file" in err and "\n" not in err
+
+
 def test_learn_discrete_procedural_beats_uniform():
     """Three procedural bipeds: the loss on the working sets decreases and the learned weights
     embed at least as many correctly as the uniform start (which fails two of them)."""
