@@ -12,12 +12,13 @@ rescaling (n-slack, cutting planes)::
     xi_n = max(0, max_{y in W_n} Delta(y*_n, y) - w . (phi(y) - phi(y*_n)))
     Delta(y*, y) = margin * mean_c min(1, |x(y_c) - x(y*_c)| / tau)
 
-The working set ``W_n`` grows by a separation oracle: **loss-augmented re-ranking** of the beam's
-last layer (:func:`rigjax.search.best_embeddings` under the current weights): the embeddings of
-largest ``Delta - w . (phi(y) - phi(y*))`` are added. Between oracle calls the loss on the working
-sets is minimised with optax (projected onto ``w >= 0``; the best iterate of the inner run is
-kept). The budget term keeps the good embedding findable: the search discards totals above the
-budget, and any weighted single term above the cap (1) rejects a joint; ``w . phi(y*) <= beta
+The working set ``W_n`` grows by a separation oracle: a **loss-augmented beam search**
+(:func:`rigjax.search.best_embeddings` with ``augment``: the beam ranks partial embeddings by
+penalty minus their share of ``Delta``), whose last layer is re-ranked by
+``Delta - w . (phi(y) - phi(y*))``; the largest violators are added. Between oracle calls the
+loss on the working sets is minimised with optax (projected onto ``w >= 0``; the best iterate of
+the inner run is kept). The budget term keeps the good embedding findable: the search discards
+totals above the budget, and any weighted single term above the cap (1) rejects a joint; ``w . phi(y*) <= beta
 budget < 1`` excludes both.
 
 **Refinement (four weights).** ``min_theta mean_n mean_j |refine(theta)_nj - gt_nj|^2`` over
@@ -426,6 +427,23 @@ def structured_loss(graph, good, sites, tau: float, kind: str = "mean", shape: s
     raise ConfigError(f"[learn] delta must be mean or max, got {kind!r}")
 
 
+def loss_augmentation(graph, good, margin: float, tau: float, kind: str = "mean", shape: str = "step"):
+    """(C, n) per-joint share of ``Delta`` for placing joint c at sphere s, for the loss-augmented
+    beam (``Delta = sum_c augment[c, site_c]`` exactly when ``kind == "mean"``); None for ``max``,
+    which does not decompose over joints (the beam's last layer is then only re-ranked)."""
+    if kind != "mean":
+        return None
+    good = np.asarray(good)
+    d = np.linalg.norm(graph.centres[None, :, :] - graph.centres[good][:, None, :], axis=2)  # (C, n)
+    if shape == "step":
+        r = (d >= tau).astype(float)
+    elif shape == "ramp":
+        r = np.minimum(1.0, d / tau)
+    else:
+        raise ConfigError(f"[learn] delta_shape must be step or ramp, got {shape!r}")
+    return margin * r / len(good)
+
+
 def site_distances(graph, good, sites) -> np.ndarray:
     """(C,) distance between each reduced joint's sphere centre and its good sphere's."""
     return np.linalg.norm(graph.centres[np.asarray(sites)] - graph.centres[np.asarray(good)], axis=1)
@@ -496,7 +514,10 @@ def _oracle(
     from .search import best_embeddings
 
     try:
-        found = best_embeddings(ex.graph, ex.reduced, k=keep, weights=w, beam_width=beam_width)
+        found = best_embeddings(
+            ex.graph, ex.reduced, k=keep, weights=w, beam_width=beam_width,
+            augment=loss_augmentation(ex.graph, ex.good, margin, tau, kind, shape),
+        )
     except EmbeddingError:
         return None, []
     g = float(w @ phi_good)

@@ -759,7 +759,7 @@ def _refine_core(joints0, template, weights, field, medial, topo: Topology, cfg:
         result = sol.result._value
         certified = certified & jnp.all(_certified(sg(y_f), cand, f_sg, topo, cfg))
     e_f, e_f_hard = energies(sg(y_f), cand)
-    keep = finite & (e_f <= e0)
+    keep = finite & (e_f <= e0 + 1e-12 * (1.0 + jnp.abs(e0)))  # round-off at a minimum must not undo it
     out = jnp.where(keep, y_f, joints0)
     e_out_hard = jnp.where(keep, e_f_hard, e0_hard)
     report = {

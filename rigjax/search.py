@@ -498,8 +498,20 @@ class _Result:
             self.deepest_penalty = min(self.deepest_penalty, best)
 
 
-def _beam(pb: _Problem, width: int) -> _Result:
-    """Layered beam search: keep the ``width`` lowest-f states per depth; best complete one wins."""
+def _augment_sum(augment: np.ndarray | None, sites: np.ndarray, depth: int) -> np.ndarray | float:
+    """(R,) sum of ``augment[c, sites[:, c]]`` over the ``depth`` placed joints (0 without augment)."""
+    if augment is None or len(sites) == 0:
+        return 0.0
+    c = np.arange(depth)
+    return augment[c[None, :], sites[:, :depth]].sum(axis=1)
+
+
+def _beam(pb: _Problem, width: int, augment: np.ndarray | None = None) -> _Result:
+    """Layered beam search: keep the ``width`` lowest-f states per depth; best complete one wins.
+
+    With ``augment`` (C, n), states are ranked by ``f - sum_c augment[c, site_c]`` instead of f
+    (loss-augmented search for max-margin learning: ``augment`` is the per-joint loss against a
+    good embedding). Feasibility (budget, cap) is still decided on the real penalty."""
     C = pb.C
     res = _Result()
     sites, pens, fs = pb.roots()
@@ -508,14 +520,14 @@ def _beam(pb: _Problem, width: int) -> _Result:
         if len(sites) == 0:
             return res
         if len(sites) > width:
-            keep = np.argsort(fs, kind="stable")[:width]
+            keep = np.argsort(fs - _augment_sum(augment, sites, m), kind="stable")[:width]
             res.dropped += len(sites) - width
             sites, pens, fs = sites[keep], pens[keep], fs[keep]
         res.expanded += len(sites)
         sites, pens, fs, depth = pb.expand(sites, pens, np.full(len(sites), m, np.int32), pb.budget)
         res.reach(depth, pens)
     if len(sites):
-        b = int(np.argmin(pens))
+        b = int(np.argmin(pens - _augment_sum(augment, sites, C)))
         res.sites, res.penalty = sites[b], float(pens[b])
         res.final = (sites, pens)
     return res
@@ -638,7 +650,8 @@ def score_embedding(graph, reduced, sites, weights=None, params=None) -> tuple[f
 
 
 def discrete_embed(
-    graph, reduced, weights=None, *, beam_width=None, hints=None, params=None, return_final=False
+    graph, reduced, weights=None, *, beam_width=None, hints=None, params=None, return_final=False,
+    augment=None,
 ) -> Embedding:
     """Embed the reduced skeleton into the sphere graph (Pinocchio's ``discreteEmbed``).
 
@@ -651,6 +664,8 @@ def discrete_embed(
     hints : dict joint name -> (x, y, z) or ((x, y, z), radius), see :func:`candidate_sites`.
     params : dict overriding ``[embedding]`` of ``configs/stages.toml``.
     return_final : also return the beam's last layer (for :func:`best_embeddings`).
+    augment : optional (C, n) per-joint, per-sphere loss; the beam ranks states by penalty minus
+        its sum (loss-augmented search). Needs ``beam_width > 0``.
 
     Raises :class:`rigjax.errors.EmbeddingError` (``joint``, ``best_penalty``) when nothing fits.
     """
@@ -672,8 +687,14 @@ def discrete_embed(
     pb.build_table()
     t_table = time.perf_counter() - t0
     fallback = False
+    if augment is not None:
+        augment = np.asarray(augment, dtype=np.float64)
+        if beam_width <= 0:
+            raise ValueError("a loss-augmented search (augment=...) needs beam_width > 0")
+        if augment.shape != (pb.C, graph.n) or not np.all(np.isfinite(augment)):
+            raise ValueError(f"augment must be a finite ({pb.C}, {graph.n}) array, got {augment.shape}")
     if beam_width > 0:
-        res = _beam(pb, beam_width)
+        res = _beam(pb, beam_width, augment)
         if res.sites is None and res.dropped:
             fallback = True
             res2 = _astar(pb, pop)
@@ -724,20 +745,25 @@ def discrete_embed(
     return emb
 
 
-def best_embeddings(graph, reduced, k: int = 10, weights=None, *, beam_width=None, hints=None, params=None):
+def best_embeddings(
+    graph, reduced, k: int = 10, weights=None, *, beam_width=None, hints=None, params=None, augment=None
+):
     """Up to ``k`` low-penalty complete embeddings: ``[(sites (C,), penalty), ...]`` ascending.
 
     The complete embeddings of the layered beam's last layer (the first is
     :func:`discrete_embed`'s answer with that beam; the others are the beam's runners-up, not a
     certified k-best list). For weight learning: embeddings that beat a ground truth's
-    :func:`score_embedding` are margin violators.
+    :func:`score_embedding` are margin violators. With ``augment`` (C, n) the beam is
+    loss-augmented (see :func:`discrete_embed`) and the list is ordered by penalty minus
+    augmentation; the penalties returned are the real ones.
     """
     width = int(stage_params("embedding")["beam_width"] if beam_width is None else beam_width) or 16
     emb, final = discrete_embed(
-        graph, reduced, weights, beam_width=max(width, k), hints=hints, params=params, return_final=True
+        graph, reduced, weights, beam_width=max(width, k), hints=hints, params=params, return_final=True,
+        augment=augment,
     )
     if final is None:
         return [(emb.sites, emb.penalty)]
     sites, pens = final
-    order = np.argsort(pens, kind="stable")[:k]
+    order = np.argsort(pens - _augment_sum(augment, sites, len(sites[0])), kind="stable")[:k]
     return [(np.asarray(sites[i], dtype=np.int64), float(pens[i])) for i in order]

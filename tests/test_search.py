@@ -369,3 +369,21 @@ def test_reference_mesh_slow(name):
     np.testing.assert_array_equal(e.sites, sites)
     e0, _ = check_reference(name, beam_width=0)
     np.testing.assert_array_equal(e0.sites, e.sites)
+
+
+def test_loss_augmented_beam_steers_to_the_augmented_embedding():
+    """A large bonus on one runner-up's sites makes the augmented beam return it; zero changes nothing."""
+    g = reference("test")[0]
+    red = HUMAN
+    plain = search.best_embeddings(g, red, k=8)
+    assert len(plain) > 1
+    zero = search.best_embeddings(g, red, k=8, augment=np.zeros((red.n_joints, g.n)))
+    assert [tuple(s) for s, _ in zero] == [tuple(s) for s, _ in plain]
+    alt = plain[-1][0]
+    aug = np.zeros((red.n_joints, g.n))
+    aug[np.arange(red.n_joints), alt] = 10.0
+    steered = search.best_embeddings(g, red, k=8, augment=aug)
+    np.testing.assert_array_equal(steered[0][0], alt)
+    assert steered[0][1] == pytest.approx(plain[-1][1])  # the real penalty is reported
+    with pytest.raises(ValueError, match="beam_width > 0"):
+        search.discrete_embed(g, red, beam_width=0, augment=aug)
