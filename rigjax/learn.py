@@ -414,12 +414,7 @@ def structured_loss(graph, good, sites, tau: float, kind: str = "mean", shape: s
     ``step`` ``l_c = [d_c >= tau]`` (0 for an embedding that counts as correct) or ``ramp``
     ``l_c = min(1, d_c / tau)``; aggregated by ``mean`` (or ``max``) over the reduced joints."""
     d = np.linalg.norm(graph.centres[np.asarray(sites)] - graph.centres[np.asarray(good)], axis=1)
-    if shape == "step":
-        r = (d >= tau).astype(float)
-    elif shape == "ramp":
-        r = np.minimum(1.0, d / tau)
-    else:
-        raise ConfigError(f"[learn] delta_shape must be step or ramp, got {shape!r}")
+    r = _joint_losses(d, tau, shape)
     if kind == "mean":
         return float(np.mean(r))
     if kind == "max":
@@ -435,13 +430,16 @@ def loss_augmentation(graph, good, margin: float, tau: float, kind: str = "mean"
         return None
     good = np.asarray(good)
     d = np.linalg.norm(graph.centres[None, :, :] - graph.centres[good][:, None, :], axis=2)  # (C, n)
+    return margin * _joint_losses(d, tau, shape) / len(good)
+
+
+def _joint_losses(d: np.ndarray, tau: float, shape: str) -> np.ndarray:
+    """Per-joint loss of a placement at distance ``d`` from the good one: step or ramp."""
     if shape == "step":
-        r = (d >= tau).astype(float)
-    elif shape == "ramp":
-        r = np.minimum(1.0, d / tau)
-    else:
-        raise ConfigError(f"[learn] delta_shape must be step or ramp, got {shape!r}")
-    return margin * r / len(good)
+        return (d >= tau).astype(float)
+    if shape == "ramp":
+        return np.minimum(1.0, d / tau)
+    raise ConfigError(f"[learn] delta_shape must be step or ramp, got {shape!r}")
 
 
 def site_distances(graph, good, sites) -> np.ndarray:

@@ -215,3 +215,21 @@ def test_run_learn_refine_small_writes_toml(tmp_path):
     assert len(res.curve) == 3 and all(np.isfinite(r["loss"]) for r in res.curve)
     assert np.mean(np.log(res.weights)) == pytest.approx(np.mean(np.log(learn.paper_weights()["refine"])))
     assert res.curve[res.extra["selected"]]["loss"] == min(r["loss"] for r in res.curve)
+
+
+@pytest.mark.parametrize("shape", ["step", "ramp"])
+def test_loss_augmentation_decomposes_delta(shape):
+    """Summing the augmentation over an embedding's sites gives exactly margin * Delta."""
+    from rigjax.graph import graph_from_edges
+    from rigjax.learn import loss_augmentation, structured_loss
+
+    rng = np.random.default_rng(0)
+    X = rng.uniform(0, 1, (12, 3))
+    g = graph_from_edges(X, np.full(12, 0.05), [(i, i + 1) for i in range(11)])
+    good = np.array([0, 3, 5, 7])
+    aug = loss_augmentation(g, good, margin=0.2, tau=0.3, shape=shape)
+    for _ in range(20):
+        sites = rng.integers(0, 12, 4)
+        total = aug[np.arange(4), sites].sum()
+        assert total == pytest.approx(0.2 * structured_loss(g, good, sites, 0.3, "mean", shape))
+    assert loss_augmentation(g, good, 0.2, 0.3, kind="max") is None
