@@ -6,7 +6,6 @@ joints are from them.
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -21,6 +20,7 @@ def procedural_walk(rig, n_frames: int | None = None, fps: float | None = None):
     Legs swing about the x axis at the hips' children, knees bend, arms swing opposite to the
     legs. Amplitudes (degrees) come from ``configs/stages.toml`` [demo].
     """
+    from .deform import axis_angle_to_matrix
     from .motion import Motion
 
     p = stage_params("demo")
@@ -32,12 +32,9 @@ def procedural_walk(rig, n_frames: int | None = None, fps: float | None = None):
     rot = np.tile(np.eye(3), (T, J, 1, 1))
 
     def about_x(deg):
-        a = np.radians(deg)
-        c, s = np.cos(a), np.sin(a)
-        R = np.zeros((len(a), 3, 3))
-        R[:, 0, 0] = 1
-        R[:, 1, 1], R[:, 1, 2], R[:, 2, 1], R[:, 2, 2] = c, -s, s, c
-        return R
+        aa = np.zeros((len(deg), 3))
+        aa[:, 0] = np.radians(deg)
+        return np.asarray(axis_angle_to_matrix(aa))
 
     swing, knee, arm = float(p["walk_swing_deg"]), float(p["walk_knee_deg"]), float(p["walk_arm_deg"])
     for j, n in enumerate(names):
@@ -50,7 +47,7 @@ def procedural_walk(rig, n_frames: int | None = None, fps: float | None = None):
         elif n in ("lthigh", "rthigh"):
             rot[:, j] = about_x(swing * side * np.sin(phase))
         elif n in ("lknee", "rknee", "lhknee", "rhknee", "lfknee", "rfknee"):
-            rot[:, j] = about_x(knee * np.maximum(0.0, -side * np.sin(phase)) + 0.0)
+            rot[:, j] = about_x(knee * np.maximum(0.0, -side * np.sin(phase)))
         elif n in ("lshoulder", "rshoulder"):
             rot[:, j] = about_x(-arm * side * np.sin(phase))
     root = np.zeros((T, 3))
@@ -81,7 +78,6 @@ def run_demo(out: Path, kind: str = "biped", verbose: bool = True) -> dict:
     walk = procedural_walk(r)
     save_animation(r, walk, out / "walk.glb")
     save_animation(r, walk, out / "walk.gif", step=2)
-    (out / "report.json").write_text(json.dumps(_jsonable(r.report), indent=2) + "\n")
     if verbose:
         t = r.report["timings"]["total"]
         print(
@@ -94,8 +90,3 @@ def run_demo(out: Path, kind: str = "biped", verbose: bool = True) -> dict:
               file=sys.stderr)
     return r.report
 
-
-def _jsonable(x):
-    from .pipeline import _jsonable as j
-
-    return j(x)

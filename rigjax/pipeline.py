@@ -241,7 +241,7 @@ def rig(
                 raise RigError(f"{m.source}: the rotated mesh does not keep its vertices")
             report["rotation"] = R
             if hints:
-                hints = {k: _rotate_hint(v, R) for k, v in hints.items()}
+                hints = {k: _map_hint(v, lambda p: p @ R.T) for k, v in hints.items()}
         joints_n, field_ = _embed(work, skel, weights, overrides, hints, beam_width, refine, stages, report)
     from .skin import bone_heat
 
@@ -273,20 +273,21 @@ def rotation_matrix(rotate) -> np.ndarray | None:
         a = np.asarray(axis, dtype=np.float64)
         if a.shape != (3,) or not np.linalg.norm(a) > 0 or not np.isfinite(float(deg)):
             raise RigError(f"bad rotation {rotate!r}: need (axis, degrees)")
-        a = a / np.linalg.norm(a)
-        t = np.radians(float(deg))
-        K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-        return np.eye(3) + np.sin(t) * K + (1 - np.cos(t)) * K @ K
+        from .deform import axis_angle_to_matrix
+
+        return np.asarray(axis_angle_to_matrix(a / np.linalg.norm(a) * np.radians(float(deg))))
     R = np.asarray(rotate, dtype=np.float64)
     if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
         raise RigError("rotate must be a proper 3x3 rotation matrix or (axis, degrees)")
     return R
 
 
-def _rotate_hint(v, R):
+def _map_hint(v, point, scale: float = 1.0):
+    """A hint ``(x, y, z)`` or ``((x, y, z), radius)`` with its point mapped by ``point`` and its
+    radius multiplied by ``scale``."""
     if isinstance(v, tuple | list) and len(v) == 2 and np.ndim(v[0]) == 1:
-        return (tuple(np.asarray(v[0], float) @ R.T), v[1])
-    return tuple(np.asarray(v, float) @ R.T)
+        return (tuple(point(np.asarray(v[0], float))), float(v[1]) * scale)
+    return tuple(point(np.asarray(v, float)))
 
 
 def _embed(m, skel, weights, overrides, hints, beam_width, refine, stages, report):
@@ -300,7 +301,7 @@ def _embed(m, skel, weights, overrides, hints, beam_width, refine, stages, repor
     report["counts"] = dict(disc.counts)
     reduced = reduce_skeleton(skel)
     if hints:
-        hints = {k: _hint_to_normalized(m, v) for k, v in hints.items()}
+        hints = {k: _map_hint(v, m.to_normalized, m.scale) for k, v in hints.items()}
     if disc.graph.n == 0:
         raise EmbeddingError(
             f"{m.source}: no interior spheres (the shape is thinner than the field tolerance everywhere)",
@@ -329,10 +330,6 @@ def _embed(m, skel, weights, overrides, hints, beam_width, refine, stages, repor
     return joints_n, disc.field
 
 
-def _hint_to_normalized(m: Mesh, v):
-    if isinstance(v, tuple | list) and len(v) == 2 and np.ndim(v[0]) == 1:
-        return (tuple(m.to_normalized(np.asarray(v[0], float))), float(v[1]) * m.scale)
-    return tuple(m.to_normalized(np.asarray(v, float)))
 
 
 def load_rig(rig_dir: str | Path) -> Rig:
