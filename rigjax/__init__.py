@@ -1,52 +1,48 @@
-"""rigjax: automatic rigging of 3D characters (Baran & Popovic 2007) as a differentiable JAX library."""
+"""rigjax: automatic rigging of 3D characters (Baran & Popovic 2007) as a differentiable JAX library.
 
-import jax as _jax
+Importing rigjax changes nothing in JAX: its computations run in float64 inside
+``jax.enable_x64(True)`` (see :mod:`rigjax._x64`), and the persistent compilation cache is on only
+after :func:`enable_compilation_cache` (the ``rigjax`` command turns it on). The public names
+below are loaded on first use, so ``import rigjax`` (and ``rigjax --help``) stays cheap.
+"""
 
-# The numeric core needs float64 (distance fields, implicit gradients); enable it once, here,
-# before any array is created.
-_jax.config.update("jax_enable_x64", True)
+from __future__ import annotations
 
+import importlib
 
-def _enable_compilation_cache() -> None:
-    """Persist XLA compilations across processes (cold starts recompile nothing already seen).
-
-    Uses ``$RIGJAX_CACHE_DIR`` or ``~/.cache/rigjax/jax``; ``RIGJAX_NO_CACHE=1`` disables it, and
-    a cache directory the user configured for JAX is left alone.
-    """
-    import os
-    from pathlib import Path
-
-    if os.environ.get("RIGJAX_NO_CACHE") or _jax.config.jax_compilation_cache_dir:
-        return
-    path = Path(os.environ.get("RIGJAX_CACHE_DIR", Path.home() / ".cache" / "rigjax" / "jax"))
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError:
-        return
-    _jax.config.update("jax_compilation_cache_dir", str(path))
-    _jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
-
-
-_enable_compilation_cache()
-
-from .errors import (  # noqa: E402
-    ConfigError as ConfigError,
-    EmbeddingError as EmbeddingError,
-    MeshError as MeshError,
-    MotionError as MotionError,
-    RefinementError as RefinementError,
-    RigError as RigError,
-    SkeletonError as SkeletonError,
-    SkinningError as SkinningError,
-)
-from .skeleton import (  # noqa: E402
-    ReducedSkeleton as ReducedSkeleton,
-    Skeleton as Skeleton,
-    load_skeleton as load_skeleton,
-    reduce_skeleton as reduce_skeleton,
-)
-
-
-from .mesh import Mesh as Mesh, load_mesh as load_mesh, mesh_from_arrays as mesh_from_arrays
-from .pipeline import Rig as Rig, load_rig as load_rig, rig as rig
 __version__ = "0.1.0"
+
+# public name -> module that defines it
+_EXPORTS = {
+    "RigError": "errors", "ConfigError": "errors", "MeshError": "errors", "SkeletonError": "errors",
+    "EmbeddingError": "errors", "RefinementError": "errors", "SkinningError": "errors",
+    "MotionError": "errors",
+    "Options": "params", "default_options": "params", "load_options": "params",
+    "Skeleton": "skeleton", "ReducedSkeleton": "skeleton", "load_skeleton": "skeleton",
+    "reduce_skeleton": "skeleton",
+    "Mesh": "mesh", "load_mesh": "mesh", "mesh_from_arrays": "mesh",
+    "Rig": "pipeline", "rig": "pipeline", "load_rig": "pipeline",
+    "enable_compilation_cache": "_cache",
+}
+_SUBMODULES = {
+    "deform", "demo", "errors", "evaluate", "field", "geometry", "graph", "io", "learn", "mesh",
+    "motion", "params", "penalties", "pipeline", "preview", "procedural", "refine", "search",
+    "skeleton", "skin", "spheres",
+}
+
+__all__ = sorted(_EXPORTS) + ["__version__"]
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+    elif name in _SUBMODULES:
+        value = importlib.import_module(f".{name}", __name__)
+    else:
+        raise AttributeError(f"module 'rigjax' has no attribute {name!r}")
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS) | _SUBMODULES)

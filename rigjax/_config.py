@@ -1,16 +1,28 @@
-"""Reading the TOML configuration in ``configs/``: one place that knows where it lives."""
+"""Where the packaged configuration lives, and reading one TOML file with errors that name it.
+
+``configs/`` at the top of the source tree is installed as the package data ``rigjax.configs``
+(see ``pyproject.toml``), so a wheel, an sdist and an editable install all find it through
+:mod:`importlib.resources`.
+"""
 
 from __future__ import annotations
 
 import tomllib
-from functools import cache
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from .errors import ConfigError
 
-#: The project's ``configs/`` folder (next to the package in a source checkout).
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+
+def config_dir() -> Path:
+    """The installed ``configs`` folder (a real folder: the package is never zipped)."""
+    return Path(str(resources.files("rigjax.configs")))
+
+
+def packaged(*parts: str) -> Path:
+    """Path of a packaged configuration file, e.g. ``packaged("skeletons", "human.toml")``."""
+    return config_dir().joinpath(*parts)
 
 
 def read_toml(path: str | Path) -> dict[str, Any]:
@@ -21,46 +33,39 @@ def read_toml(path: str | Path) -> dict[str, Any]:
             return tomllib.load(f)
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such configuration file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a folder, not a configuration file") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML ({e})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not valid TOML (not UTF-8 text)") from None
     except OSError as e:
         raise ConfigError(f"{path}: cannot read ({e.strerror})") from None
 
 
-@cache
-def _stages() -> dict[str, Any]:
-    return read_toml(CONFIG_DIR / "stages.toml")
+def splits() -> dict[str, Any]:
+    """The dev/test split of ``configs/splits.toml``."""
+    return read_toml(packaged("splits.toml"))
+
+
+# --- transitional shims (removed once every module takes its parameter object) -----------------
+CONFIG_DIR = None  # set below
 
 
 def stage_params(stage: str, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The parameters of one stage from ``configs/stages.toml``, updated by ``overrides``."""
-    params = dict(_stages().get(stage, {}))
-    if overrides:
-        params.update(overrides.get(stage, {}) if stage in overrides else {})
+    from .params import as_dict, default_options
+
+    params = as_dict(getattr(default_options(), stage))
+    if overrides and stage in overrides:
+        params.update(overrides[stage])
     return params
 
 
 def penalty_weights(path: str | Path | None = None) -> dict[str, Any]:
-    """Penalty weights: ``{"discrete": [9 floats], "refine": [4 floats]}``.
+    from .params import load_options
 
-    ``path`` defaults to ``configs/penalties/pinocchio2007.toml``; a file may hold either section.
-    """
-    default = read_toml(CONFIG_DIR / "penalties" / "pinocchio2007.toml")
-    data = default if path is None else read_toml(path)
-    out = {}
-    for section, n in (("discrete", 9), ("refine", 4)):
-        sec = data.get(section, default[section])
-        w = sec.get("weights")
-        if (
-            not isinstance(w, list)
-            or len(w) != n
-            or not all(isinstance(x, int | float) and x >= 0 and x == x and x != float("inf") for x in w)
-        ):
-            raise ConfigError(f"{path}: [{section}] weights must be {n} finite non-negative numbers")
-        out[section] = [float(x) for x in w]
-    return out
+    w = load_options(path).weights
+    return {"discrete": list(w.discrete), "refine": list(w.refine)}
 
 
-def splits() -> dict[str, Any]:
-    """The dev/test split of ``configs/splits.toml``."""
-    return read_toml(CONFIG_DIR / "splits.toml")
+CONFIG_DIR = config_dir()

@@ -1,10 +1,15 @@
-"""Shared fixtures: float64 once (through importing rigjax) and the location of ../shared."""
+"""Shared fixtures: float64 once for the tests' own arrays, and the location of ../shared.
+
+rigjax itself runs in float64 without this (inside ``jax.enable_x64``); tests/test_package.py
+checks that in a fresh process with the flag off.
+"""
 
 from pathlib import Path
 
+import jax
 import pytest
 
-import rigjax  # noqa: F401  (enables float64 once, at import of the numeric core)
+jax.config.update("jax_enable_x64", True)
 
 ROOT = Path(__file__).resolve().parent.parent
 SHARED = ROOT.parent / "shared"

@@ -1,0 +1,1 @@
+"""Packaged configuration (TOML); installed as ``rigjax.configs``. See rigjax/params.py."""
