@@ -1,6 +1,8 @@
 """The ``rigjax`` command line: rig | animate | demo | eval | learn.
 
 Every failure prints one line on stderr and exits with a non-zero status; no traceback.
+The stage modules (and so JAX) are imported inside the commands, not here, so that
+``rigjax --help`` and argument errors answer at once.
 """
 
 from __future__ import annotations
@@ -13,14 +15,29 @@ from pathlib import Path
 from .errors import RigError
 
 
+def _start() -> None:
+    """What every computing command needs: the persistent compilation cache (on by default for
+    the command line; ``RIGJAX_NO_CACHE=1`` turns it off)."""
+    from ._cache import enable_compilation_cache  # imports JAX: only once a command runs
+
+    enable_compilation_cache()
+
+
 def _cmd_rig(args) -> int:
+    _start()
+    from .io.pinocchio import read_skeleton_out
     from .pipeline import rig
+    from .skeleton import load_skeleton
 
     joints = None
     if args.joints:
-        from .io.pinocchio import read_skeleton_out
-
-        joints, _ = read_skeleton_out(args.joints)
+        joints, parents = read_skeleton_out(args.joints)
+        skel = load_skeleton(args.skeleton)
+        if tuple(int(p) for p in parents) != tuple(skel.parents):
+            raise RigError(
+                f"{args.joints}: {len(parents)} joints with other parents than the skeleton "
+                f"{skel.name!r} ({skel.n_joints} joints): pass the --skeleton it was made for"
+            )
     r = rig(
         args.mesh, args.skeleton, config=args.config, joints=joints, hints=_parse_hints(args.hint),
         beam_width=args.beam_width, rotate=_parse_rotate(args.rotate), verbose=not args.quiet,
@@ -48,18 +65,54 @@ def _parse_hints(items: list[str] | None) -> dict | None:
     return hints
 
 
-def _parse_rotate(value: str | None):
-    """``AXIS,DEGREES`` (axis x, y or z) -> ("y", -90.0)."""
-    if value is None:
+def _parse_rotate(values: list[str] | None):
+    """``--rotate`` flags, applied in order: ``AXIS,DEG`` (axis x, y or z) or ``X,Y,Z,DEG`` (any
+    axis) -> [("y", -90.0), ((0, 1, 1), 180.0)]."""
+    if not values:
         return None
-    axis, _, deg = value.partition(",")
+    out = []
+    for value in values:
+        parts = [v.strip() for v in value.split(",")]
+        try:
+            if len(parts) == 2 and parts[0].lower() in ("x", "y", "z"):
+                out.append((parts[0].lower(), float(parts[1])))
+            elif len(parts) == 4:
+                axis = tuple(float(v) for v in parts[:3])
+                if not any(axis):
+                    raise ValueError
+                out.append((axis, float(parts[3])))
+            else:
+                raise ValueError
+        except ValueError:
+            raise RigError(
+                f"--rotate {value!r}: expected AXIS,DEGREES (x, y or z) or X,Y,Z,DEGREES, such as y,-90 "
+                "or 0,1,1,180"
+            ) from None
+    return out
+
+
+def _positive_int(text: str) -> int:
     try:
-        return (axis.strip(), float(deg))
+        n = int(text)
     except ValueError:
-        raise RigError(f"--rotate {value!r}: expected AXIS,DEGREES such as y,-90") from None
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {n}")
+    return n
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {n}")
+    return n
 
 
 def _cmd_animate(args) -> int:
+    _start()
     from .pipeline import load_rig, save_animation
 
     r = load_rig(args.rig_dir)
@@ -69,25 +122,22 @@ def _cmd_animate(args) -> int:
 
 
 def _cmd_demo(args) -> int:
-    try:
-        from .demo import run_demo
-    except ImportError:  # the full demo lands with the pipeline stages
-        from .skeleton import load_skeleton, reduce_skeleton
+    _start()
+    from .demo import run_demo
 
-        red = reduce_skeleton(load_skeleton("human"))
-        print(f"human skeleton: {red.full.n_joints} joints, {red.n_joints} after reduction")
-        return 0
     run_demo(Path(args.out), kind=args.kind, verbose=not args.quiet)
     return 0
 
 
 def _cmd_eval(args) -> int:
+    _start()
     from .evaluate import run_eval
 
     return run_eval(args.split, skeleton=args.skeleton, config=args.config, out=args.out)
 
 
 def _cmd_learn(args) -> int:
+    _start()
     from .learn import run_learn
 
     run_learn(args.what, config=args.config, out=args.out)
@@ -104,10 +154,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default="rigjax-out", help="output folder (default: rigjax-out)")
     r.add_argument("--config", help="TOML with penalty weights and stage overrides")
     r.add_argument("--joints", help="skeleton.out with joint positions: skip embedding and refinement")
-    r.add_argument("--beam-width", type=int, default=None, help="discrete search beam (0 = unbounded)")
     r.add_argument(
-        "--rotate", metavar="AXIS,DEG",
-        help="rotate the mesh before rigging (e.g. y,-90 for a character facing +x); outputs keep its frame",
+        "--beam-width", type=_non_negative_int, default=None, help="discrete search beam (0 = exact search)"
+    )
+    r.add_argument(
+        "--rotate", metavar="AXIS,DEG", action="append",
+        help="rotate the mesh before rigging: AXIS,DEG (x, y or z; e.g. y,-90 for a character facing +x) "
+        "or X,Y,Z,DEG (any axis); repeatable, applied in order; outputs keep the mesh's frame",
     )
     r.add_argument(
         "--hint", action="append", metavar="NAME=X,Y,Z[,R]",
@@ -120,7 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("rig_dir", help="a folder written by 'rigjax rig'")
     a.add_argument("motion", help="Pinocchio motion .txt or .bvh")
     a.add_argument("--out", required=True, help="FILE.glb or FILE.gif")
-    a.add_argument("--frames", type=int, default=None, help="number of frames to use (default: all)")
+    a.add_argument("--frames", type=_positive_int, default=None, help="number of frames to use (default: all)")
     a.set_defaults(func=_cmd_animate)
 
     d = sub.add_parser("demo", help="rig and animate a built-in procedural character (no downloads)")

@@ -86,7 +86,8 @@ class SpheresParams:
 
 @dataclass(frozen=True)
 class EmbeddingParams:
-    """Discrete embedding (:mod:`rigjax.search`); ``beam_width = 0`` is the exact search."""
+    """Discrete embedding (:mod:`rigjax.search`); ``beam_width = 0`` is the exact search, proved
+    optimal within ``exact_max_expansions`` expanded states and ``exact_time_limit`` seconds."""
 
     fat_count: int = _c(ge=1, le=20000)
     dist_play_factor: float = _c(ge=0, le=10)
@@ -98,6 +99,8 @@ class EmbeddingParams:
     reject_value: float = _c(gt=0)
     pop_batch: int = _c(ge=1, le=4096)
     exact_seed_beam: int = _c(ge=1, le=100000)
+    exact_max_expansions: int = _c(ge=1, le=1 << 30)
+    exact_time_limit: float = _c(gt=0, le=86400)
     kernel_chunk: int = _c(ge=16, le=1 << 16)
     kernel_chunk_small: int = _c(ge=16, le=1 << 16)
     state_pad: int = _c(ge=1, le=4096)
@@ -363,6 +366,10 @@ def _parse(data: dict, where: str, base: Options | None) -> Options:
     """An :class:`Options` from a stages/penalties-style table laid over ``base``."""
     valid = set(_STAGES) | {"discrete"}
     for k, v in data.items():
+        if k not in valid and not isinstance(v, dict):
+            homes = [n for n, cls in _STAGES.items() if k in {f.name for f in dataclasses.fields(cls)}]
+            hint = f": put it under [{homes[0]}]" if homes else ""
+            raise ConfigError(f"{where}: top-level key {k!r} must be inside a table{hint}")
         if k not in valid:
             raise ConfigError(f"{where}: unknown section [{k}]{_nearest(k, valid)}")
         if not isinstance(v, dict):

@@ -19,12 +19,19 @@ from typing import Any
 
 import numpy as np
 
-from ._config import penalty_weights, read_toml
+from . import deform, preview
+from ._x64 import float64
 from .errors import EmbeddingError, RefinementError, RigError, SkinningError
-from .mesh import Mesh, load_mesh
+from .geometry import rotation_about_axis
+from .io import gltf, pinocchio
+from .mesh import Mesh, load_mesh, mesh_from_arrays
+from .motion import load_motion
+from .params import Options, load_options
+from .refine import refine_embedding
+from .search import discrete_embed
 from .skeleton import Skeleton, load_skeleton, reduce_skeleton
-
-_WEIGHT_SECTIONS = ("discrete", "refine")
+from .skin import bone_heat
+from .spheres import discretize
 
 
 @dataclass(frozen=True, eq=False)
@@ -40,6 +47,7 @@ class Rig:
         joint b+1 to its parent. Rows sum to 1.
     report : dict, JSON-serialisable: timings (s per stage and ``total``), counts, penalties,
         solver status, mesh diagnostics.
+    options : the :class:`~rigjax.params.Options` the rig was made with.
     """
 
     mesh: Mesh
@@ -47,6 +55,7 @@ class Rig:
     joints: np.ndarray
     weights: np.ndarray
     report: dict[str, Any] = field(default_factory=dict)
+    options: Options | None = None
 
     @property
     def parents(self) -> np.ndarray:
@@ -79,55 +88,100 @@ class Rig:
         (..., J, 4) xyzw quaternions or (..., J, 3, 3) matrices; ``root_translation`` (..., 3)
         in input units; ``method`` ``"lbs"`` or ``"dqs"``. Returns (..., V, 3) input coordinates.
         """
-        from . import deform
-
         if method not in ("lbs", "dqs"):
             raise RigError(f"unknown skinning method {method!r} (use 'lbs' or 'dqs')")
-        transforms, _ = deform.pose_bones(pose, self.joints, self.skeleton.parents, root_translation)
-        skin = deform.lbs if method == "lbs" else deform.dqs
-        return np.asarray(skin(self.vertices, self.weights, transforms))
+        J = self.skeleton.n_joints
+        try:
+            P = np.asarray(pose, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise RigError(f"pose must be an array of per-joint rotations, got {type(pose).__name__}") from None
+        ok = (P.ndim >= 2 and P.shape[-2:] == (J, 3)) or (P.ndim >= 2 and P.shape[-2:] == (J, 4)) or (
+            P.ndim >= 3 and P.shape[-3:] == (J, 3, 3)
+        )
+        if not ok:
+            raise RigError(
+                f"pose must be (..., {J}, 3) axis-angle, (..., {J}, 4) quaternions or (..., {J}, 3, 3) "
+                f"matrices for skeleton {self.skeleton.name!r}, got shape {P.shape}"
+            )
+        if not np.all(np.isfinite(P)):
+            raise RigError("pose has non-finite values")
+        if root_translation is not None:
+            T = np.asarray(root_translation, dtype=np.float64)
+            if T.shape[-1:] != (3,) or not np.all(np.isfinite(T)):
+                raise RigError(f"root_translation must be (..., 3) finite, got shape {T.shape}")
+        return _deform(self, P, root_translation, method)
 
     def to_gltf(self, path: str | Path, motion=None) -> Path:
         """Write a skinned glTF 2.0 binary (``.glb``), optionally animated by a
         :class:`rigjax.motion.Motion` made for this rig (see :func:`motion_for_rig`)."""
-        from .io import gltf
-
         path = Path(path)
+        opts = self.options or load_options()
         gltf.write_rig_glb(
             path, self.vertices, self.mesh.faces, self.joints, self.parents, self.names,
-            self.weights, animation=motion,
+            self.weights, animation=motion, params=opts.gltf,
         )
         return path
 
     def save(self, out_dir: str | Path) -> Path:
         """Write ``skeleton.out``, ``attachment.out``, ``rig.glb`` and ``report.json`` to ``out_dir``.
 
-        Files are written to a temporary folder first and moved in at the end, so a failure
-        never leaves partial output looking complete.
+        Files are written to a hidden temporary folder beside ``out_dir`` first. A new (or empty)
+        ``out_dir`` is then put in place by one rename; into an existing folder the files are
+        moved one by one with ``report.json`` last, so a folder with ``report.json`` is complete.
+        Other files in ``out_dir`` are left alone. Leftover temporary folders of a killed run are
+        removed by the next save to the same place.
         """
-        from .io import pinocchio
-
         out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=".rigjax-", dir=out))
+        if out.exists() and not out.is_dir():
+            raise RigError(f"{out}: the output exists and is not a folder")
+        parent = out.resolve().parent
         try:
-            pinocchio.write_skeleton_out(tmp / "skeleton.out", self.joints, self.parents)
-            from_file = Path(self.mesh.source).is_file()
-            # For a mesh from arrays the rows follow mesh.obj, written below.
-            pinocchio.write_attachment_out(
-                tmp / "attachment.out", self.input_weights if from_file else self.weights
-            )
-            self.to_gltf(tmp / "rig.glb")
-            (tmp / "report.json").write_text(json.dumps(_jsonable(self.report), indent=2) + "\n")
-            names = ["skeleton.out", "attachment.out", "rig.glb", "report.json"]
-            if not from_file:  # a mesh from arrays: keep it with the rig
-                self.mesh.to_trimesh(input_coordinates=True).export(tmp / "mesh.obj")
-                names.append("mesh.obj")
-            for name in names:
-                os.replace(tmp / name, out / name)
+            parent.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise RigError(f"{out}: cannot create the output folder ({e.strerror})") from None
+        prefix = f".rigjax-tmp-{out.resolve().name}-"
+        for stale in parent.glob(prefix + "*"):
+            shutil.rmtree(stale, ignore_errors=True)
+        try:
+            tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
+        except OSError as e:
+            raise RigError(f"{out}: cannot write the output folder ({e.strerror})") from None
+        try:
+            names = self._write_files(tmp)
+            if not out.exists() or (out.is_dir() and not any(out.iterdir())):
+                if out.exists():
+                    out.rmdir()
+                os.replace(tmp, out)
+            else:
+                for name in names:  # report.json last: its presence marks a complete rig
+                    os.replace(tmp / name, out / name)
+        except OSError as e:
+            raise RigError(f"{out}: cannot write the rig ({e.strerror or e})") from None
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
         return out
+
+    def _write_files(self, folder: Path) -> list[str]:
+        from_file = Path(self.mesh.source).is_file()
+        pinocchio.write_skeleton_out(folder / "skeleton.out", self.joints, self.parents)
+        # For a mesh from arrays the rows follow mesh.obj, written below.
+        pinocchio.write_attachment_out(
+            folder / "attachment.out", self.input_weights if from_file else self.weights
+        )
+        self.to_gltf(folder / "rig.glb")
+        names = ["skeleton.out", "attachment.out", "rig.glb"]
+        if not from_file:  # a mesh from arrays: keep it with the rig
+            self.mesh.to_trimesh(input_coordinates=True).export(folder / "mesh.obj")
+            names.append("mesh.obj")
+        (folder / "report.json").write_text(json.dumps(_jsonable(self.report), indent=2) + "\n")
+        return names + ["report.json"]
+
+
+@float64
+def _deform(r: Rig, pose, root_translation, method):
+    transforms, _ = deform.pose_bones(pose, r.joints, r.skeleton.parents, root_translation)
+    skin = deform.lbs if method == "lbs" else deform.dqs
+    return np.asarray(skin(r.vertices, r.weights, transforms))
 
 
 def _jsonable(x):
@@ -168,21 +222,73 @@ class _Stages:
         return self.timings["total"]
 
 
-def load_options(config: str | Path | None) -> tuple[dict[str, list[float]], dict[str, Any]]:
-    """Penalty weights and stage overrides from a user TOML (``rigjax rig --config``)."""
-    weights = penalty_weights(config)
-    overrides = {}
-    if config is not None:
-        data = read_toml(config)
-        overrides = {k: v for k, v in data.items() if k not in _WEIGHT_SECTIONS and isinstance(v, dict)}
-    return weights, overrides
+def resolve_options(config: str | Path | Options | None) -> Options:
+    """``None`` (the packaged defaults), a user TOML path, or an :class:`Options` as it is."""
+    if isinstance(config, Options):
+        return config
+    if config is None or isinstance(config, str | os.PathLike):
+        return load_options(config)
+    raise RigError(f"config must be a TOML path or a rigjax.Options, got {type(config).__name__}")
 
 
+def as_mesh(mesh, params=None) -> Mesh:
+    """A :class:`Mesh` from a path, a Mesh, a ``(vertices (V, 3), faces (F, 3))`` pair or a
+    ``trimesh.Trimesh``; anything else is a :class:`RigError` saying what is expected."""
+    if isinstance(mesh, Mesh):
+        return mesh
+    if isinstance(mesh, str | os.PathLike):
+        return load_mesh(mesh, params=params)
+    if hasattr(mesh, "vertices") and hasattr(mesh, "faces") and not isinstance(mesh, np.ndarray):
+        return mesh_from_arrays(
+            np.asarray(mesh.vertices), np.asarray(mesh.faces), source=f"<{type(mesh).__name__}>", params=params
+        )
+    if isinstance(mesh, tuple | list) and len(mesh) == 2:
+        return mesh_from_arrays(mesh[0], mesh[1], params=params)
+    raise RigError(
+        "mesh must be a file path, a rigjax.Mesh, a (vertices, faces) pair or a trimesh.Trimesh, "
+        f"got {type(mesh).__name__}"
+    )
+
+
+def _check_beam_width(beam_width):
+    if beam_width is None:
+        return None
+    if isinstance(beam_width, bool) or not isinstance(beam_width, int | np.integer) or beam_width < 0:
+        raise RigError(f"beam_width must be an integer >= 0 (0 = exact search), got {beam_width!r}")
+    return int(beam_width)
+
+
+def _check_hints(hints) -> dict | None:
+    """``{name: (x, y, z) | ((x, y, z), radius)}`` with finite numbers, as floats."""
+    if hints is None:
+        return None
+    if not isinstance(hints, Mapping):
+        raise RigError(f"hints must be a dict {{joint name: (x, y, z)}}, got {type(hints).__name__}")
+    out = {}
+    for name, v in hints.items():
+        try:
+            if isinstance(v, tuple | list) and len(v) == 2 and np.ndim(v[0]) == 1:
+                pt, rad = np.asarray(v[0], dtype=np.float64), float(v[1])
+                good = pt.shape == (3,) and np.all(np.isfinite(pt)) and np.isfinite(rad) and rad > 0
+                value = (tuple(pt), rad)
+            else:
+                pt = np.asarray(v, dtype=np.float64)
+                good = pt.shape == (3,) and np.all(np.isfinite(pt))
+                value = tuple(pt)
+        except (TypeError, ValueError):
+            good = False
+        if not good:
+            raise RigError(f"hint for {name!r} must be (x, y, z) or ((x, y, z), radius > 0), got {v!r}")
+        out[str(name)] = value
+    return out
+
+
+@float64
 def rig(
-    mesh: str | Path | Mesh,
+    mesh,
     skeleton: str | Path | Skeleton = "human",
     *,
-    config: str | Path | None = None,
+    config: str | Path | Options | None = None,
     joints: np.ndarray | None = None,
     hints: dict | None = None,
     beam_width: int | None = None,
@@ -194,34 +300,44 @@ def rig(
 
     Parameters
     ----------
-    mesh : a mesh file path or a :class:`Mesh`.
+    mesh : a mesh file path, a :class:`Mesh`, a ``(vertices, faces)`` pair or a ``trimesh.Trimesh``.
     skeleton : ``"human" | "quadruped" | "horse" | "centaur"``, a template TOML path, or a Skeleton.
-    config : optional TOML with ``[discrete]`` / ``[refine]`` weights and stage overrides.
+    config : a TOML path with ``[discrete]`` / ``[refine]`` weights and stage overrides, or an
+        :class:`~rigjax.params.Options` (e.g. ``rigjax.default_options()`` with a section replaced).
     joints : optional (J, 3) joint positions in input coordinates: skips embedding and
         refinement and skins with them (Pinocchio's ``-skel ... -nofit``).
     hints : optional ``{joint name: (x, y, z) | ((x, y, z), radius)}`` in input coordinates.
-    beam_width : beam of the discrete search (``0`` = unbounded); default from the config.
+    beam_width : beam of the discrete search (``0`` = exact); default from the options.
     refine : run the continuous refinement (default True).
     rotate : optional rotation applied to the mesh before rigging, like Pinocchio's ``-rot``, for a
-        character that does not stand y-up facing +z: a (3, 3) matrix R (rigs ``V @ R.T``) or
-        ``(axis, degrees)`` with axis ``"x" | "y" | "z"`` or a 3-vector. The rig is given back in
-        the mesh's own frame.
+        character that does not stand y-up facing +z: a (3, 3) matrix R (rigs ``V @ R.T``),
+        ``(axis, degrees)`` with axis ``"x" | "y" | "z"`` or a 3-vector, or a list of these applied
+        in order. The rig is given back in the mesh's own frame.
     verbose : print stage timings on stderr.
     """
     stages = _Stages(verbose)
     # The cheap inputs are checked before the mesh is read.
-    weights, overrides = load_options(config)
-    skel = load_skeleton(skeleton)
-    m = mesh if isinstance(mesh, Mesh) else stages.run("load", load_mesh, mesh)
+    opts = resolve_options(config)
+    beam_width = _check_beam_width(beam_width)
+    hints = _check_hints(hints)
+    R = rotation_matrix(rotate)
+    skel = load_skeleton(skeleton, params=opts.skeleton)
+    if mesh is None:
+        raise RigError("mesh is None: give a file path, a rigjax.Mesh or (vertices, faces)")
+    m = stages.run("load", as_mesh, mesh, opts.normalize) if not isinstance(mesh, Mesh) else mesh
     report: dict[str, Any] = {
         "source": str(Path(m.source).resolve()) if Path(m.source).is_file() else m.source,
         "skeleton": skel.name,
         "skeleton_spec": skel.name if isinstance(skeleton, Skeleton) else str(skeleton),
         "mesh": dict(m.diagnostics),
-        "weights": weights,
+        "weights": {"discrete": list(opts.weights.discrete), "refine": list(opts.weights.refine)},
+        "config": opts.source,
     }
     if joints is not None:
-        J = np.asarray(joints, dtype=np.float64)
+        try:
+            J = np.asarray(joints, dtype=np.float64)
+        except (TypeError, ValueError):
+            J = np.zeros(0)
         if J.shape != (skel.n_joints, 3) or not np.all(np.isfinite(J)):
             raise RigError(
                 f"given joints must be {skel.n_joints} finite 3D points for skeleton {skel.name!r}, "
@@ -231,22 +347,17 @@ def rig(
         field_ = None
         work = m
     else:
-        R = rotation_matrix(rotate)
         work = m
         if R is not None:
-            from .mesh import mesh_from_arrays
-
-            work = mesh_from_arrays(m.input_vertices @ R.T, m.faces, source=m.source)
+            work = mesh_from_arrays(m.input_vertices @ R.T, m.faces, source=m.source, params=opts.normalize)
             if work.n_vertices != m.n_vertices or len(work.faces) != len(m.faces):
                 raise RigError(f"{m.source}: the rotated mesh does not keep its vertices")
             report["rotation"] = R
             if hints:
                 hints = {k: _map_hint(v, lambda p: p @ R.T) for k, v in hints.items()}
-        joints_n, field_ = _embed(work, skel, weights, overrides, hints, beam_width, refine, stages, report)
-    from .skin import bone_heat
-
+        joints_n, field_ = _embed(work, skel, opts, hints, beam_width, refine, stages, report)
     w, skin_report = stages.run(
-        "attach", bone_heat, work, joints_n, skel.parents, field=field_, params=overrides.get("skin")
+        "attach", bone_heat, work, joints_n, skel.parents, field=field_, params=opts.skin
     )
     w = np.asarray(w, dtype=np.float64)
     if not np.all(np.isfinite(w)) or (w < 0).any():
@@ -257,29 +368,48 @@ def rig(
     joints_in = work.to_input(joints_n)
     if work is not m:
         joints_in = joints_in @ report["rotation"]  # back to the mesh's own frame
-    return Rig(m, skel, joints_in, w, report)
+    return Rig(m, skel, joints_in, w, report, opts)
 
 
-def rotation_matrix(rotate) -> np.ndarray | None:
-    """(3, 3) rotation from a matrix or ``(axis, degrees)``; None stays None."""
-    if rotate is None:
-        return None
-    if isinstance(rotate, tuple | list) and len(rotate) == 2 and not np.ndim(rotate[1]):
-        axis, deg = rotate
+def _one_rotation(spec) -> np.ndarray:
+    if isinstance(spec, tuple | list) and len(spec) == 2 and not np.ndim(spec[1]):
+        axis, deg = spec
         if isinstance(axis, str):
             if axis.lower() not in ("x", "y", "z"):
                 raise RigError(f"rotation axis must be x, y, z or a 3-vector, got {axis!r}")
             axis = np.eye(3)["xyz".index(axis.lower())]
-        a = np.asarray(axis, dtype=np.float64)
-        if a.shape != (3,) or not np.linalg.norm(a) > 0 or not np.isfinite(float(deg)):
-            raise RigError(f"bad rotation {rotate!r}: need (axis, degrees)")
-        from .deform import axis_angle_to_matrix
-
-        return np.asarray(axis_angle_to_matrix(a / np.linalg.norm(a) * np.radians(float(deg))))
-    R = np.asarray(rotate, dtype=np.float64)
-    if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
-        raise RigError("rotate must be a proper 3x3 rotation matrix or (axis, degrees)")
+        try:
+            a = np.asarray(axis, dtype=np.float64)
+            deg = float(deg)
+        except (TypeError, ValueError):
+            raise RigError(f"bad rotation {spec!r}: need (axis, degrees)") from None
+        if a.shape != (3,) or not np.linalg.norm(a) > 0 or not np.all(np.isfinite(a)) or not np.isfinite(deg):
+            raise RigError(f"bad rotation {spec!r}: need (axis, degrees)")
+        return rotation_about_axis(a, np.radians(deg))
+    try:
+        R = np.asarray(spec, dtype=np.float64)
+    except (TypeError, ValueError):
+        R = np.zeros(0)
+    if R.shape != (3, 3) or not np.all(np.isfinite(R)) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or (
+        np.linalg.det(R) < 0
+    ):
+        raise RigError("rotate must be a proper 3x3 rotation matrix, (axis, degrees) or a list of these")
     return R
+
+
+def rotation_matrix(rotate) -> np.ndarray | None:
+    """(3, 3) rotation from a matrix, ``(axis, degrees)`` or a list of these (applied in order:
+    the first one first); None stays None."""
+    if rotate is None:
+        return None
+    if isinstance(rotate, list) and rotate and not (len(rotate) == 2 and not np.ndim(rotate[1])) and (
+        np.ndim(rotate) != 2
+    ):
+        R = np.eye(3)
+        for spec in rotate:
+            R = _one_rotation(spec) @ R
+        return R
+    return _one_rotation(rotate)
 
 
 def _map_hint(v, point, scale: float = 1.0):
@@ -290,12 +420,8 @@ def _map_hint(v, point, scale: float = 1.0):
     return tuple(point(np.asarray(v, float)))
 
 
-def _embed(m, skel, weights, overrides, hints, beam_width, refine, stages, report):
-    from .refine import refine_embedding
-    from .search import discrete_embed
-    from .spheres import discretize
-
-    disc = stages.run("discretize", discretize, m, overrides or None)
+def _embed(m: Mesh, skel: Skeleton, opts: Options, hints, beam_width, refine, stages, report):
+    disc = stages.run("discretize", discretize, m, field=opts.field, medial=opts.medial, spheres=opts.spheres)
     for k, v in disc.timings.items():
         stages.timings[f"discretize.{k}"] = v
     report["counts"] = dict(disc.counts)
@@ -309,8 +435,8 @@ def _embed(m, skel, weights, overrides, hints, beam_width, refine, stages, repor
         )
     try:
         emb = stages.run(
-            "discrete", discrete_embed, disc.graph, reduced, np.asarray(weights["discrete"]),
-            beam_width=beam_width, hints=hints, params=overrides.get("embedding"),
+            "discrete", discrete_embed, disc.graph, reduced, np.asarray(opts.weights.discrete),
+            beam_width=beam_width, hints=hints, params=opts.embedding,
         )
     except EmbeddingError as e:
         raise EmbeddingError(f"{m.source}: {e}", joint=e.joint, best_penalty=e.best_penalty) from None
@@ -321,7 +447,7 @@ def _embed(m, skel, weights, overrides, hints, beam_width, refine, stages, repor
     if refine:
         joints_n, rep = stages.run(
             "refine", refine_embedding, joints_n, skel, disc.field, disc.medial.centres,
-            np.asarray(weights["refine"]), params=overrides.get("refine"),
+            np.asarray(opts.weights.refine), params=opts.refine,
         )
         joints_n = np.asarray(joints_n)
         if not np.all(np.isfinite(joints_n)):
@@ -330,28 +456,28 @@ def _embed(m, skel, weights, overrides, hints, beam_width, refine, stages, repor
     return joints_n, disc.field
 
 
-
-
-def load_rig(rig_dir: str | Path) -> Rig:
+@float64
+def load_rig(rig_dir: str | Path, config: str | Path | Options | None = None) -> Rig:
     """Read back a rig written by :meth:`Rig.save` (needs the mesh named in ``report.json``)."""
-    from .io import pinocchio
-
+    opts = resolve_options(config)
     d = Path(rig_dir)
     rep_path = d / "report.json"
     if not rep_path.is_file():
         raise RigError(f"{d}: not a rig folder (no report.json)")
     try:
         report = json.loads(rep_path.read_text())
-    except (OSError, json.JSONDecodeError) as e:
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
         raise RigError(f"{rep_path}: unreadable ({e})") from None
+    if not isinstance(report, dict):
+        raise RigError(f"{rep_path}: not a rigjax report")
     source = report.get("source")
-    if not source or source.startswith("<"):
+    if not isinstance(source, str) or not source or source.startswith("<"):
         mesh_path = d / "mesh.obj"
         if not mesh_path.is_file():
             raise RigError(f"{d}: the rig's mesh {source!r} is not a file and there is no mesh.obj")
         source = mesh_path
-    m = load_mesh(source)
-    skel = load_skeleton(report.get("skeleton_spec", report.get("skeleton", "human")))
+    m = load_mesh(source, params=opts.normalize)
+    skel = load_skeleton(report.get("skeleton_spec", report.get("skeleton", "human")), params=opts.skeleton)
     joints, parents = pinocchio.read_skeleton_out(d / "skeleton.out")
     if tuple(int(p) for p in parents) != tuple(skel.parents):
         raise RigError(f"{d / 'skeleton.out'}: joints do not match the skeleton {skel.name!r}")
@@ -363,19 +489,23 @@ def load_rig(rig_dir: str | Path) -> Rig:
     w = np.zeros((m.n_vertices, skel.n_joints - 1))
     w[used] = w_in
     w /= np.maximum(w.sum(1, keepdims=True), 1e-12)
-    return Rig(m, skel, joints, w, report)
+    return Rig(m, skel, joints, w, report, opts)
 
 
 def motion_for_rig(r: Rig, motion_path: str | Path, frames: int | None = None):
     """Read a motion (Pinocchio demo ``.txt`` or ``.bvh``) and retarget it onto ``r``."""
-    from .motion import load_motion
-
-    mo = load_motion(motion_path, rest_joints=r.joints, names=r.names, parents=r.skeleton.parents)
+    if frames is not None and (isinstance(frames, bool) or not isinstance(frames, int) or frames < 1):
+        raise RigError(f"frames must be a positive integer, got {frames!r}")
+    opts = r.options or load_options()
+    mo = load_motion(
+        motion_path, rest_joints=r.joints, names=r.names, parents=r.skeleton.parents, params=opts.motion
+    )
     if frames is not None:
         mo = mo.slice(0, frames)
     return mo
 
 
+@float64
 def save_animation(
     r: Rig, motion, out: str | Path, frames: int | None = None, step: int | None = None
 ) -> Path:
@@ -384,12 +514,16 @@ def save_animation(
     if out.suffix.lower() not in (".glb", ".gif"):
         raise RigError(f"{out}: the output must be a .glb or a .gif")
     mo = motion_for_rig(r, motion, frames) if isinstance(motion, str | Path) else motion
-    out.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise RigError(f"{out}: cannot create the folder ({e.strerror})") from None
     if out.suffix.lower() == ".glb":
         return r.to_gltf(out, motion=mo)
-    from . import preview
-
     if step is None:
         step = max(1, int(round(mo.fps / 15)))
-    frames_rgb, fps = preview.render_motion(r.vertices, r.mesh.faces, r.weights, mo, step=step)
+    opts = r.options or load_options()
+    frames_rgb, fps = preview.render_motion(
+        r.vertices, r.mesh.faces, r.weights, mo, step=step, params=opts.preview
+    )
     return preview.save_gif(out, frames_rgb, fps)
