@@ -11,21 +11,27 @@ from pathlib import Path
 
 import numpy as np
 
-from ._config import stage_params
+from . import pipeline
+from ._x64 import float64
+from .deform import axis_angle_to_matrix
+from .motion import Motion
+from .params import DemoParams, Options, default_options
+from .procedural import make_biped, make_quadruped
 
 
-def procedural_walk(rig, n_frames: int | None = None, fps: float | None = None):
+@float64
+def procedural_walk(
+    rig, n_frames: int | None = None, fps: float | None = None, *, params: DemoParams | None = None
+) -> Motion:
     """A looping walk cycle for a human or quadruped rig, as a :class:`rigjax.motion.Motion`.
 
     Legs swing about the x axis at the hips' children, knees bend, arms swing opposite to the
-    legs. Amplitudes (degrees) come from ``configs/stages.toml`` [demo].
+    legs. Frames, frame rate and amplitudes (degrees) come from ``params`` (DemoParams, default
+    ``default_options().demo``); ``n_frames`` and ``fps`` override them.
     """
-    from .deform import axis_angle_to_matrix
-    from .motion import Motion
-
-    p = stage_params("demo")
-    T = int(n_frames or p["walk_frames"])
-    fps = float(fps or p["walk_fps"])
+    p = default_options().demo if params is None else params
+    T = int(p.walk_frames if n_frames is None else n_frames)
+    fps = float(p.walk_fps if fps is None else fps)
     names = rig.names
     J = len(names)
     phase = 2 * np.pi * np.arange(T) / T
@@ -36,7 +42,7 @@ def procedural_walk(rig, n_frames: int | None = None, fps: float | None = None):
         aa[:, 0] = np.radians(deg)
         return np.asarray(axis_angle_to_matrix(aa))
 
-    swing, knee, arm = float(p["walk_swing_deg"]), float(p["walk_knee_deg"]), float(p["walk_arm_deg"])
+    swing, knee, arm = float(p.walk_swing_deg), float(p.walk_knee_deg), float(p.walk_arm_deg)
     for j, n in enumerate(names):
         side = -1.0 if n.startswith("l") or n.startswith("hl") else 1.0
         if n in ("lthigh", "rthigh", "lshoulder", "rshoulder") and rig.skeleton.name != "human":
@@ -59,14 +65,17 @@ def procedural_walk(rig, n_frames: int | None = None, fps: float | None = None):
     )
 
 
-def run_demo(out: Path, kind: str = "biped", verbose: bool = True) -> dict:
-    """Build a procedural character, rig it, animate it; write the rig, ``walk.glb`` and ``walk.gif``."""
-    from .pipeline import rig, save_animation
-    from .procedural import make_biped, make_quadruped
+@float64
+def run_demo(out: Path, kind: str = "biped", verbose: bool = True, *, options: Options | None = None) -> dict:
+    """Build a procedural character, rig it, animate it; write the rig, ``walk.glb`` and ``walk.gif``.
 
-    char = make_biped() if kind == "biped" else make_quadruped()
-    mesh = char.to_mesh()
-    r = rig(mesh, char.skeleton, verbose=verbose)
+    ``options`` (default :func:`rigjax.params.default_options`) are every stage's parameters.
+    """
+    opts = default_options() if options is None else options
+    make = make_biped if kind == "biped" else make_quadruped
+    char = make(params=opts.procedural)
+    mesh = char.to_mesh(opts.normalize)
+    r = pipeline.rig(mesh, char.skeleton, config=opts, verbose=verbose)
     err = np.linalg.norm(r.joints - char.joints, axis=1) / float(np.ptp(char.vertices, axis=0).max())
     r.report["ground_truth"] = {
         "joint_error_mean_percent": float(100 * err.mean()),
@@ -75,9 +84,9 @@ def run_demo(out: Path, kind: str = "biped", verbose: bool = True) -> dict:
     }
     out = Path(out)
     r.save(out)
-    walk = procedural_walk(r)
-    save_animation(r, walk, out / "walk.glb")
-    save_animation(r, walk, out / "walk.gif", step=2)
+    walk = procedural_walk(r, params=opts.demo)
+    pipeline.save_animation(r, walk, out / "walk.glb")
+    pipeline.save_animation(r, walk, out / "walk.gif", step=2)
     if verbose:
         t = r.report["timings"]["total"]
         print(

@@ -28,7 +28,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._config import stage_params
+from ._x64 import float64
+from .geometry import next_pow2
+from .params import FieldParams, default_options
 
 _BITS = np.array([1, 2, 4], dtype=np.int64)
 #: (8, 3) corner offsets in octant order.
@@ -77,29 +79,54 @@ _CHILD_CORNER = np.array(
 )
 
 
-class ExactDistance:
-    """Exact signed distance to a triangle mesh (negative inside), reusing libigl's trees.
+class SignedDistance:
+    """Exact signed distance to a triangle mesh (negative inside), libigl's trees built once.
 
-    The sign is the generalized winding number (> 0.5 is inside, libigl's fast approximation), so open
-    meshes, overlapping parts and several components are handled; the magnitude is the exact
-    point-to-triangle distance through an ``igl.AABB``.
+    The magnitude is the exact point-to-triangle distance through an ``igl.AABB``. ``sign_type``
+    picks the inside test: ``"fast_winding_number"`` (default; a cached
+    ``igl.FastWindingNumberBVH``, > 0.5 is inside, robust on open or self-intersecting meshes and
+    several components; its error ~4e-3 matters only on the surface, where the sign does not),
+    ``"winding_number"`` (exact, ~7x slower) or ``"pseudonormal"`` (exact on closed manifold meshes
+    only).
 
-    On a closed mesh the winding number is constant off the surface, so a point inherits the sign of a
-    known "witness" point when the segment between them cannot cross the surface (one of the two
-    lies in the other's empty ball); the winding number is then computed only for the rest. On open
-    meshes it varies continuously, so every point gets its own.
+    With the winding number on a closed mesh (``closed``, default: every edge has two faces), a
+    point inherits the sign of a known "witness" point when the segment between them cannot cross
+    the surface (one of the two lies in the other's empty ball); the winding number is then
+    computed only for the rest. On open meshes it varies continuously, so every point gets its own.
+
+    ``queries`` counts the points asked, ``winding_queries`` those that needed a winding number.
     """
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray, closed: bool | None = None):
+    SIGN_TYPES = ("fast_winding_number", "winding_number", "pseudonormal")
+
+    def __init__(
+        self,
+        vertices: np.ndarray,
+        faces: np.ndarray,
+        sign_type: str = "fast_winding_number",
+        closed: bool | None = None,
+    ):
+        if sign_type not in self.SIGN_TYPES:
+            raise ValueError(f"unknown sign_type {sign_type!r} (use one of {', '.join(self.SIGN_TYPES)})")
+        self.sign_type = sign_type
         self.V = np.ascontiguousarray(vertices, dtype=np.float64)
         self.F = np.ascontiguousarray(faces, dtype=np.int64)
         self._aabb = igl.AABB()
         self._aabb.init(self.V, self.F)
-        self._wn = igl.FastWindingNumberBVH()
-        self._wn.init(self.V, self.F)
-        self.closed = _is_closed(self.F) if closed is None else bool(closed)
+        self._wn = None
+        if sign_type == "fast_winding_number":
+            self._wn = igl.FastWindingNumberBVH()
+            self._wn.init(self.V, self.F, 2)
+        self._closed = None if closed is None else bool(closed)
         self.queries = 0
         self.winding_queries = 0
+
+    @property
+    def closed(self) -> bool:
+        """Every undirected edge is shared by exactly two faces (computed once, when first asked)."""
+        if self._closed is None:
+            self._closed = _is_closed(self.F)
+        return self._closed
 
     def __call__(self, P: np.ndarray, witness_points=None, witness_values=None) -> np.ndarray:
         """Signed distances of (N, 3) points -> (N,) (normalized units).
@@ -108,12 +135,15 @@ class ExactDistance:
         whose signed distance is known, used for the sign on closed meshes.
         """
         P = np.ascontiguousarray(P, dtype=np.float64).reshape(-1, 3)
+        self.queries += len(P)
         if len(P) == 0:
             return np.zeros(0)
-        self.queries += len(P)
+        if self.sign_type == "pseudonormal":
+            t = igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_PSEUDONORMAL
+            return np.asarray(igl.signed_distance(P, self.V, self.F, sign_type=t)[0], dtype=np.float64)
         d = np.sqrt(np.maximum(self._aabb.squared_distance(self.V, self.F, P)[0], 0.0))
         sign = np.zeros(len(P))
-        if self.closed and witness_points is not None:
+        if witness_points is not None and self.closed:
             gap = np.linalg.norm(witness_points - P[:, None, :], axis=2)
             # Strictly inside one of the two empty balls (with a margin for rounding).
             ok = (gap < np.maximum(d[:, None], np.abs(witness_values)) * (1 - 1e-9) - 1e-12) & (
@@ -125,8 +155,16 @@ class ExactDistance:
         todo = np.flatnonzero(sign == 0)
         if len(todo):
             self.winding_queries += len(todo)
-            sign[todo] = np.where(self._wn.winding_number(P[todo]) > 0.5, -1.0, 1.0)
+            if self._wn is not None:
+                w = np.asarray(self._wn.winding_number(P[todo]))
+            else:
+                w = np.asarray(igl.winding_number(self.V, self.F, P[todo]))
+            sign[todo] = np.where(w > 0.5, -1.0, 1.0)
         return sign * d
+
+    def value(self, P: np.ndarray) -> np.ndarray:
+        """(N, 3) points -> (N,) signed distances (the ``value`` of a scalar field)."""
+        return self(P)
 
 
 def _is_closed(F: np.ndarray) -> bool:
@@ -136,18 +174,8 @@ def _is_closed(F: np.ndarray) -> bool:
     return bool(len(counts)) and bool((counts == 2).all())
 
 
-def exact_signed_distance(vertices: np.ndarray, faces: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """Exact signed distance of (N, 3) points to the mesh (V, F), negative inside; (N,)."""
-    return ExactDistance(vertices, faces)(P)
-
-
 #: Level of the lookup table that replaces the first descent steps (32^3 entries).
 _TABLE_LEVEL = 5
-
-
-def _bucket(n: int, minimum: int = 1024) -> int:
-    """Padded array length: the next power of two (so jit compiles once per bucket, not per mesh)."""
-    return max(minimum, 1 << max(0, int(n - 1).bit_length()))
 
 
 class DistanceField(eqx.Module):
@@ -279,19 +307,28 @@ class DistanceField(eqx.Module):
         return (v + gap).reshape(shape)
 
 
+@float64
 @eqx.filter_jit
 def field_value(field: DistanceField, x: jax.Array) -> jax.Array:
     """Interpolated signed distance, (..., 3) -> (...,). JAX, jit-compiled, differentiable in x."""
     return field.sdf(x)
 
 
+@float64
 @eqx.filter_jit
 def field_gradient(field: DistanceField, x: jax.Array) -> jax.Array:
     """Gradient of the interpolated signed distance, (..., 3) -> (..., 3). JAX, jit-compiled."""
     return jax.grad(lambda y: jnp.sum(field.sdf(y)))(jnp.asarray(x, dtype=jnp.float64))
 
 
-def build_distance_field(mesh, tolerance: float | None = None, max_depth: int | None = None) -> DistanceField:
+@float64
+def build_distance_field(
+    mesh,
+    tolerance: float | None = None,
+    max_depth: int | None = None,
+    *,
+    params: FieldParams | None = None,
+) -> DistanceField:
     """Build the adaptive octree distance field of a normalized mesh.
 
     Parameters
@@ -299,17 +336,18 @@ def build_distance_field(mesh, tolerance: float | None = None, max_depth: int | 
     mesh : :class:`rigjax.mesh.Mesh` (or anything with ``vertices`` (V, 3) and ``faces`` (F, 3)),
         normalized coordinates.
     tolerance : float, split when the interpolant is off by more than this (normalized units);
-        default ``[field] tolerance``.
-    max_depth : int, deepest octree level (root = 0); default ``[field] max_depth``.
+        overrides ``params.tolerance``.
+    max_depth : int, deepest octree level (root = 0); overrides ``params.max_depth``.
+    params : FieldParams, default ``default_options().field``.
 
     Returns
     -------
     DistanceField, with ``stats`` = nodes, leaves, max level, exact queries.
     """
-    params = stage_params("field")
-    tol = float(params["tolerance"] if tolerance is None else tolerance)
-    depth = int(params["max_depth"] if max_depth is None else max_depth)
-    exact = ExactDistance(mesh.vertices, mesh.faces)
+    params = default_options().field if params is None else params
+    tol = float(params.tolerance if tolerance is None else tolerance)
+    depth = int(params.max_depth if max_depth is None else max_depth)
+    exact = SignedDistance(mesh.vertices, mesh.faces)
     R = 1 << depth  # integer lattice: one unit = 1 / 2^depth
     stride = np.array([1, R + 1, (R + 1) ** 2], dtype=np.int64)
     inner = _LATTICE_INNER
@@ -373,7 +411,7 @@ def build_distance_field(mesh, tolerance: float | None = None, max_depth: int | 
     corners = np.concatenate(corner_vals)
     n_nodes = len(size)
     n_leaves = int((child < 0).sum())
-    pad = _bucket(n_nodes) - n_nodes
+    pad = next_pow2(n_nodes, minimum=1024) - n_nodes
     lo = np.concatenate([lo, np.zeros((pad, 3))])
     size = np.concatenate([size, np.ones(pad)])
     child = np.concatenate([child, np.full(pad, -1, dtype=np.int64)])
@@ -393,7 +431,7 @@ class _LevelCache:
     sign witnesses.
     """
 
-    def __init__(self, exact: ExactDistance, ilo, vals, s: int, R: int, stride):
+    def __init__(self, exact: SignedDistance, ilo, vals, s: int, R: int, stride):
         self.exact, self.ilo, self.vals, self.s, self.R, self.stride = exact, ilo, vals, s, R, stride
         self.keys = np.zeros(0, dtype=np.int64)
         self.values = np.zeros(0)

@@ -18,14 +18,22 @@ Open meshes, several components and overlapping parts are accepted and described
 from __future__ import annotations
 
 import base64
+import json
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import igl
 import numpy as np
+import scipy.sparse as sp
+import trimesh
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+from trimesh.util import unique_name
 
-from ._config import stage_params
 from .errors import MeshError
+from .params import NormalizeParams, default_options
 
 SUPPORTED_SUFFIXES = (".obj", ".off", ".ply", ".stl", ".glb", ".gltf")
 
@@ -39,6 +47,8 @@ class Mesh:
     vertices : (V, 3) float64, normalized coordinates (only vertices used by a face).
     faces : (F, 3) int64, indices into ``vertices``, consistently oriented where possible.
     scale : float and offset : (3,) float64, ``normalized = input * scale + offset``.
+    centre : (3,) float64, the input bounding-box centre: the conversions compute
+        ``(input - centre) * scale + 0.5`` so that large coordinates keep their digits.
     input_to_mesh : (V_in,) int64, for each vertex of the input its vertex in ``vertices``, or
         ``-1`` for an input vertex no face uses (dropped, as the original does). The input order is
         the file's for OBJ, trimesh's order for the other formats (a glTF scene: its meshes
@@ -56,6 +66,12 @@ class Mesh:
     source: str = "<arrays>"
     diagnostics: dict[str, Any] = field(default_factory=dict)
     _input_dropped: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
+    centre: np.ndarray | None = None
+    _input_kept: np.ndarray | None = field(default=None, repr=False)
+
+    def __post_init__(self):
+        if self.centre is None:  # built from scale and offset only
+            object.__setattr__(self, "centre", (0.5 - np.asarray(self.offset, np.float64)) / self.scale)
 
     @property
     def n_vertices(self) -> int:
@@ -67,16 +83,16 @@ class Mesh:
 
     def to_input(self, points: np.ndarray) -> np.ndarray:
         """Normalized -> input coordinates, any (..., 3)."""
-        return (np.asarray(points, dtype=np.float64) - self.offset) / self.scale
+        return (np.asarray(points, dtype=np.float64) - 0.5) / self.scale + self.centre
 
     def to_normalized(self, points: np.ndarray) -> np.ndarray:
         """Input -> normalized coordinates, any (..., 3)."""
-        return np.asarray(points, dtype=np.float64) * self.scale + self.offset
+        return (np.asarray(points, dtype=np.float64) - self.centre) * self.scale + 0.5
 
     @property
     def input_vertices(self) -> np.ndarray:
-        """(V, 3) the mesh vertices in input coordinates."""
-        return self.to_input(self.vertices)
+        """(V, 3) the mesh vertices in input coordinates (the input's own numbers where known)."""
+        return self.to_input(self.vertices) if self._input_kept is None else self._input_kept.copy()
 
     def to_input_order(self, values: np.ndarray, fill: float | str = np.nan) -> np.ndarray:
         """Per-vertex values (V, ...) -> (V_in, ...) in the input's vertex order.
@@ -93,8 +109,6 @@ class Mesh:
             if fill != "nearest":
                 raise ValueError(f"fill must be a number or 'nearest', got {fill!r}")
             if dropped.any():
-                from scipy.spatial import cKDTree
-
                 index = index.copy()
                 index[dropped] = cKDTree(self.input_vertices).query(self._input_dropped)[1]
             return values[index]
@@ -105,17 +119,21 @@ class Mesh:
 
     def to_trimesh(self, input_coordinates: bool = False):
         """A ``trimesh.Trimesh`` of this mesh (normalized, or input coordinates), not processed."""
-        import trimesh
-
         V = self.input_vertices if input_coordinates else self.vertices
         return trimesh.Trimesh(vertices=V.copy(), faces=self.faces.copy(), process=False)
 
 
 # --------------------------------------------------------------------------------------------- reading
-def _read_obj(path: Path) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
-    """Vertices (file order) and fan-triangulated faces of an OBJ file (``v`` and ``f`` lines only)."""
+def read_obj(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+    """Read an OBJ file's ``v`` and ``f`` lines (nothing else), as they are.
+
+    Returns ``(V (n, 3) float64 in file order, F (m, 3) int64 fan-triangulated faces, info)``;
+    ``info`` counts ``polygons_triangulated`` and ``faces_skipped`` (fewer than 3 corners).
+    Raises :class:`MeshError` naming the file (and line) when it cannot be read or parsed.
+    """
+    path = Path(path)
     try:
-        text = path.read_bytes().decode("utf-8", errors="replace")
+        text = path.read_bytes().decode("utf-8-sig", errors="replace")  # a BOM is not part of line 1
     except OSError as e:
         raise MeshError(f"{path}: cannot read ({e.strerror})") from None
     verts: list[list[float]] = []
@@ -157,9 +175,6 @@ def _read_obj(path: Path) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
 
 def _gltf_document(path: Path) -> tuple[dict[str, Any], bytes | None]:
     """The JSON of a .gltf / .glb file and the GLB's binary chunk (None for .gltf)."""
-    import json
-    import struct
-
     data = path.read_bytes()
     if data[:4] != b"glTF":
         return json.loads(data.decode("utf-8")), None
@@ -187,8 +202,6 @@ def _gltf_placements(path: Path) -> tuple[dict[int, np.ndarray], dict[str, int]]
     with that joint from its rest to its bind pose. Other nodes keep their node transform.
     Returns ``({node index: placement}, {trimesh frame name: node index})``.
     """
-    from trimesh.util import unique_name
-
     doc, blob = _gltf_document(path)
     nodes = doc.get("nodes", [])
     skins = doc.get("skins", [])
@@ -289,8 +302,6 @@ def _gltf_placements(path: Path) -> tuple[dict[int, np.ndarray], dict[str, int]]
 
 def _merge_scene(scene, path: Path, diag: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     """One (V, F) from every triangle geometry of a trimesh Scene, in world coordinates."""
-    import trimesh
-
     placements: dict[int, np.ndarray] = {}
     frames: dict[str, int] = {}
     if path.suffix.lower() in (".glb", ".gltf"):
@@ -345,9 +356,7 @@ def _read(path: Path) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     if path.stat().st_size == 0:
         raise MeshError(f"{path}: empty file")
     if suffix == ".obj":
-        return _read_obj(path)
-
-    import trimesh
+        return read_obj(path)
 
     diag: dict[str, Any] = {}
     try:
@@ -370,13 +379,13 @@ def _read(path: Path) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     return V.reshape(-1, 3), F.reshape(-1, 3), diag
 
 
-def load_mesh(path: str | Path, params: dict[str, Any] | None = None) -> Mesh:
+def load_mesh(path: str | Path, params: NormalizeParams | None = None) -> Mesh:
     """Read a mesh file (OBJ, OFF, PLY, STL, GLB/glTF) and prepare it (:func:`mesh_from_arrays`).
 
     Parameters
     ----------
     path : the file; it is only read.
-    params : optional overrides of the ``[normalize]`` parameters.
+    params : NormalizeParams, default ``default_options().normalize``.
 
     Raises
     ------
@@ -394,14 +403,10 @@ def _weld(V: np.ndarray, tol: float) -> np.ndarray:
     _, first, inverse = np.unique(V, axis=0, return_index=True, return_inverse=True)
     rep = first[inverse.reshape(-1)]
     if tol > 0 and len(first) > 1:
-        from scipy.sparse import coo_matrix
-        from scipy.sparse.csgraph import connected_components
-        from scipy.spatial import cKDTree
-
         U = np.sort(first)
         pairs = cKDTree(V[U]).query_pairs(tol, output_type="ndarray")
         if len(pairs):
-            A = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(U), len(U)))
+            A = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(U), len(U)))
             _, label = connected_components(A, directed=False)
             lowest = np.full(label.max() + 1, len(U))
             np.minimum.at(lowest, label, np.arange(len(U)))
@@ -457,9 +462,6 @@ def _edges(F: np.ndarray):
 
 def _components(F: np.ndarray, n: int) -> tuple[int, np.ndarray]:
     """Vertex-connected components: count and a label per face."""
-    import scipy.sparse as sp
-    from scipy.sparse.csgraph import connected_components
-
     r = np.repeat(F[:, 0], 2)
     c = F[:, 1:].ravel()
     A = sp.coo_matrix((np.ones(len(r)), (r, c)), shape=(n, n))
@@ -479,8 +481,6 @@ def _orient(V: np.ndarray, F: np.ndarray, diag: dict[str, Any]) -> np.ndarray:
     diag["inconsistent_edges"] = int(bad.sum())
     reoriented = 0
     if bad.any():
-        import igl
-
         G, _ = igl.bfs_orient(F)
         G = np.asarray(G, dtype=np.int64)
         reoriented = int((_parity(G) != _parity(F)).sum())
@@ -513,8 +513,6 @@ def _overlaps(V: np.ndarray, F: np.ndarray, label: np.ndarray, n_comp: int, limi
         return 0
     if len(F) > limits[0] or n_comp > limits[1]:
         return None
-    import igl
-
     w_all = igl.fast_winding_number(V, F, V)
     hit = 0
     for k in range(n_comp):
@@ -529,7 +527,7 @@ def mesh_from_arrays(
     vertices,
     faces,
     source: str = "<arrays>",
-    params: dict[str, Any] | None = None,
+    params: NormalizeParams | None = None,
     _read_diag: dict[str, Any] | None = None,
 ) -> Mesh:
     """Prepare a mesh given as arrays; the arrays are not modified.
@@ -545,7 +543,7 @@ def mesh_from_arrays(
     vertices : (V_in, 3) float, input coordinates.
     faces : (F, 3) int, indices into ``vertices``.
     source : str, named in error messages and kept in ``Mesh.source``.
-    params : optional overrides of the ``[normalize]`` parameters.
+    params : NormalizeParams, default ``default_options().normalize``.
 
     Returns
     -------
@@ -560,8 +558,7 @@ def mesh_from_arrays(
     MeshError : no vertices or triangles, bad shapes or indices, non-finite coordinates, zero
         extent, or no triangle left after the repairs.
     """
-    p = dict(stage_params("normalize"))
-    p.update(params or {})
+    p = default_options().normalize if params is None else params
     V = np.array(vertices, dtype=np.float64)
     F = np.asarray(faces)
     if V.size == 0:
@@ -584,24 +581,34 @@ def mesh_from_arrays(
         raise MeshError(f"{source}: {int(bad.sum())} vertices are not finite (first: vertex {first})")
     diag: dict[str, Any] = {"input_vertices": int(len(V)), "input_faces": int(len(F))}
     diag.update(_read_diag or {})
-    lo, hi = V.min(0), V.max(0)
+    # Only the vertices some face names count: a stray vertex far away (common in exported files)
+    # must not set the weld and area tolerances.
+    ref = np.unique(F)
+    lo, hi = V[ref].min(0), V[ref].max(0)
     diagonal = float(np.linalg.norm(hi - lo))
     if not diagonal > 0:
-        raise MeshError(f"{source}: zero extent (all {len(V)} vertices coincide)")
+        raise MeshError(f"{source}: zero extent (all {len(ref)} vertices of the faces coincide)")
 
-    # 1. Weld.
-    rep = _weld(V, float(p.get("weld_tolerance", 0.0)) * diagonal)
-    diag["welded_vertices"] = int(len(V) - len(np.unique(rep)))
+    # 1. Weld, among the referenced vertices; an unreferenced one joins a referenced one within reach.
+    tol = float(p.weld_tolerance) * diagonal
+    rep = np.full(len(V), -1, np.int64)
+    rep[ref] = ref[_weld(V[ref], tol)]
+    unref = np.setdiff1d(np.arange(len(V)), ref)
+    if len(unref):
+        dist, near = cKDTree(V[ref]).query(V[unref], distance_upper_bound=np.nextafter(tol, np.inf))
+        hit = np.isfinite(dist)
+        rep[unref[hit]] = rep[ref[near[hit]]]
+    diag["welded_vertices"] = int(len(ref) - len(np.unique(rep[ref])))
     # 2. Faces.
-    Fw, counts = _clean_faces(rep[F], V, float(p.get("degenerate_area", 1e-14)) * diagonal**2)
+    Fw, counts = _clean_faces(rep[F], V, float(p.degenerate_area) * diagonal**2)
     diag.update(counts)
     if len(Fw) == 0:
         raise MeshError(f"{source}: no triangle left after removing degenerate and duplicate faces")
     # 3. Compact: keep the vertices some face uses, in input order.
     used = np.zeros(len(V), bool)
     used[Fw.ravel()] = True
-    new_index = np.full(len(V), -1, np.int64)
-    new_index[used] = np.arange(int(used.sum()))
+    new_index = np.full(len(V) + 1, -1, np.int64)  # the extra last entry maps rep = -1 to -1
+    new_index[: len(V)][used] = np.arange(int(used.sum()))
     input_to_mesh = new_index[rep]
     diag["unreferenced_vertices"] = int((input_to_mesh < 0).sum())
     Vc = V[used]
@@ -613,13 +620,14 @@ def mesh_from_arrays(
     extent = float((hi - lo).max())
     if not extent > 0:
         raise MeshError(f"{source}: zero extent (the faces' vertices coincide)")
-    scale = float(p.get("longest_side", 0.9)) / extent
-    offset = 0.5 - 0.5 * (lo + hi) * scale
-    Vn = Vc * scale + offset
+    scale = float(p.longest_side) / extent
+    centre = 0.5 * (lo + hi)
+    offset = 0.5 - centre * scale
+    Vn = (Vc - centre) * scale + 0.5  # the centre first: exact for large offsets
     # 6. Topology.
-    limits = (int(p.get("overlap_check_max_faces", 200000)), int(p.get("overlap_check_max_components", 1000)))
+    limits = (int(p.overlap_check_max_faces), int(p.overlap_check_max_components))
     diag.update(_topology(Vn, Fc, limits))
-    return Mesh(Vn, Fc, float(scale), offset, input_to_mesh, source, diag, V[input_to_mesh < 0])
+    return Mesh(Vn, Fc, float(scale), offset, input_to_mesh, source, diag, V[input_to_mesh < 0], centre, Vc)
 
 
 def _topology(V: np.ndarray, F: np.ndarray, overlap_limits: tuple[int, int]) -> dict[str, Any]:

@@ -28,8 +28,10 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ._config import stage_params
 from .errors import MotionError
+from .geometry import rotation_about_axis
+from .params import MotionParams, default_options
+from .skeleton import load_skeleton
 
 __all__ = [
     "FILE_NAMES",
@@ -58,6 +60,8 @@ FILE_NAMES = (
 BONE_CORRESP = (9, 0, 9, 0, 5, 6, 7, 0, 1, 2, 3, 15, 16, 17, 11, 12, 13)
 
 _UP = 1  # the rig's up axis (y, as the templates)
+# Joint coordinates beyond this (any unit) are refused: their squares, lengths and ratios overflow.
+_MAX_COORD = 1e100
 
 
 # --------------------------------------------------------------------------- data types
@@ -216,31 +220,25 @@ def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         if c > 0:
             return np.eye(3)
         perp = np.cross(a, np.eye(3)[int(np.argmin(np.abs(a)))])
-        return Rotation.from_rotvec(np.pi * perp / np.linalg.norm(perp)).as_matrix()
-    return Rotation.from_rotvec(axis / s * math.atan2(s, c)).as_matrix()
+        return rotation_about_axis(perp, np.pi)
+    return rotation_about_axis(axis, math.atan2(s, c))
 
 
 # --------------------------------------------------------------------------- Pinocchio demo files
 
 
-def _pinocchio_axes(params: Mapping) -> np.ndarray:
-    axis = np.asarray(params["pinocchio_axis"], float)
-    return Rotation.from_rotvec(axis / np.linalg.norm(axis) * float(params["pinocchio_angle"])).as_matrix()
-
-
-def read_pinocchio_motion(path: str | Path) -> SourceMotion:
+def read_pinocchio_motion(path: str | Path, params: MotionParams | None = None) -> SourceMotion:
     """Read a Pinocchio demo motion (``walk.txt`` ...).
 
     Each non-empty, non-``#`` line holds 114 numbers: for each of the 19 joints of
     :data:`FILE_PREV` an axis-angle vector (radians) of its local rotation and its local
-    translation (the root's: world position). Raises :class:`MotionError` naming the file and line.
+    translation (the root's: world position). ``params`` (MotionParams, default
+    ``default_options().motion``) gives the frame rate, unit and axes of the files.
+    Raises :class:`MotionError` naming the file and line.
     """
     path = Path(path)
-    params = stage_params("motion")
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise MotionError(f"{path}: cannot read ({e.strerror})") from None
+    params = default_options().motion if params is None else params
+    text = _read_text(path, "a Pinocchio motion (.txt)")
     n = 6 * len(FILE_PREV)
     rows = []
     for lineno, line in enumerate(text.splitlines(), 1):
@@ -263,10 +261,11 @@ def read_pinocchio_motion(path: str | Path) -> SourceMotion:
     data = np.stack(rows).reshape(len(rows), len(FILE_PREV), 2, 3)
     rot = Rotation.from_rotvec(data[:, :, 0].reshape(-1, 3)).as_matrix().reshape(len(rows), -1, 3, 3)
     trans = data[:, :, 1].copy()
-    return SourceMotion(
-        FILE_NAMES, FILE_PREV, trans[0].copy(), rot, trans, float(params["pinocchio_fps"]), str(path),
-        axes=_pinocchio_axes(params), unit=float(params["pinocchio_unit"]),
-    )  # fmt: skip
+    axes = rotation_about_axis(params.pinocchio_axis, float(params.pinocchio_angle))
+    return _checked(SourceMotion(
+        FILE_NAMES, FILE_PREV, trans[0].copy(), rot, trans, float(params.pinocchio_fps), str(path),
+        axes=axes, unit=float(params.pinocchio_unit),
+    ))  # fmt: skip
 
 
 def _is_float(w: str) -> bool:
@@ -275,6 +274,35 @@ def _is_float(w: str) -> bool:
         return True
     except ValueError:
         return False
+
+
+def _read_text(path: Path, what: str) -> str:
+    """A motion file's text (UTF-8, an optional BOM); MotionError for unreadable, binary or empty files."""
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise MotionError(f"{path}: cannot read ({e.strerror or e})") from None
+    if not data.strip():
+        raise MotionError(f"{path}: empty file, expected {what}")
+    try:
+        if b"\0" in data:
+            raise UnicodeDecodeError("utf-8", data, data.index(b"\0"), data.index(b"\0") + 1, "NUL byte")
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise MotionError(f"{path}: a binary file (byte {e.start} is not text), expected {what}") from None
+
+
+def _checked(src: SourceMotion) -> SourceMotion:
+    """``src`` if its frame rate, rotations and posed joints are finite and bounded, else MotionError."""
+    if not (math.isfinite(src.fps) and src.fps > 0):
+        raise MotionError(f"{src.source}: frame rate {src.fps} is not a positive finite number")
+    with np.errstate(all="ignore"):
+        W, P = src.world()
+        R = src.rest_positions()
+        ok = np.all(np.isfinite(W)) and np.all(np.abs(P) < _MAX_COORD) and np.all(np.abs(R) < _MAX_COORD)
+    if not ok:
+        raise MotionError(f"{src.source}: values too large (joints beyond {_MAX_COORD:g} or overflowing)")
+    return src
 
 
 # --------------------------------------------------------------------------- BVH
@@ -342,10 +370,7 @@ def read_bvh(path: str | Path, axes: np.ndarray | None = None, unit: float = 1.0
     Raises :class:`MotionError` naming the file and line.
     """
     path = Path(path)
-    try:
-        lines = path.read_text().splitlines()
-    except OSError as e:
-        raise MotionError(f"{path}: cannot read ({e.strerror})") from None
+    lines = _read_text(path, "a BVH motion").splitlines()
     motion_line = next((n for n, s in enumerate(lines) if s.strip().upper().startswith("MOTION")), None)
     if motion_line is None:
         raise MotionError(f"{path}: no MOTION section")
@@ -375,7 +400,7 @@ def read_bvh(path: str | Path, axes: np.ndarray | None = None, unit: float = 1.0
         if w.upper() != "CHANNELS":
             tk.fail(f"expected 'CHANNELS', found {w!r}", n)
         w, n = tk.next("a channel count")
-        if not w.isdigit():
+        if not (w.isascii() and w.isdigit()):
             tk.fail(f"channel count {w!r} is not an integer", n)
         for _ in range(int(w)):
             c, n = tk.next("a channel name")
@@ -397,7 +422,10 @@ def read_bvh(path: str | Path, axes: np.ndarray | None = None, unit: float = 1.0
                 tk.fail(f"expected JOINT, End Site or '}}', found {w!r}", n)
 
     tk.expect("ROOT")
-    joint(-1, False, tk.next("the root's name")[0])
+    try:
+        joint(-1, False, tk.next("the root's name")[0])
+    except RecursionError:
+        raise MotionError(f"{path}: the joint hierarchy is nested too deeply") from None
     if tk.i < len(tk.toks):
         tk.fail(f"unexpected {tk.toks[tk.i][0]!r} after the hierarchy")
 
@@ -406,7 +434,7 @@ def read_bvh(path: str | Path, axes: np.ndarray | None = None, unit: float = 1.0
     if len(rest) < 2:
         raise MotionError(f"{path}:{motion_line + 1}: MOTION needs 'Frames:' and 'Frame Time:' lines")
     (n1, s1), (n2, s2) = rest[0], rest[1]
-    m1 = re.match(r"^\s*Frames:\s*(\d+)\s*$", s1, re.IGNORECASE)
+    m1 = re.match(r"^\s*Frames:\s*(\d{1,12})\s*$", s1, re.IGNORECASE)
     if not m1:
         raise MotionError(f"{path}:{n1}: expected 'Frames: <count>', found {s1.strip()!r}")
     m2 = re.match(r"^\s*Frame\s+Time:\s*(\S+)\s*$", s2, re.IGNORECASE)
@@ -445,10 +473,10 @@ def read_bvh(path: str | Path, axes: np.ndarray | None = None, unit: float = 1.0
             else:
                 rot[:, k] = rot[:, k] @ _elementary(axis, vals[:, col])
             col += 1
-    return SourceMotion(
+    return _checked(SourceMotion(
         tuple(names), tuple(parents), off, rot, trans, 1.0 / dt, str(path), tuple(end_site),
         axes=np.eye(3) if axes is None else np.asarray(axes, float), unit=unit,
-    )  # fmt: skip
+    ))  # fmt: skip
 
 
 def write_bvh(
@@ -586,7 +614,7 @@ def retarget(
         if pitch:
             ax = np.cross(u, up)
             if np.linalg.norm(ax) > 1e-9:
-                u = Rotation.from_rotvec(ax / np.linalg.norm(ax) * math.radians(pitch)).apply(u)
+                u = rotation_about_axis(ax, math.radians(pitch)) @ u
         align[j] = rotation_between(v, u)
 
     W, P = source.world()  # source axes
@@ -632,6 +660,8 @@ def retarget_pinocchio(
     rest_joints: np.ndarray | None = None,
     names: Sequence[str] | None = None,
     parents: Sequence[int] | None = None,
+    *,
+    params: MotionParams | None = None,
     **options,
 ) -> Motion:
     """Retarget a demo motion onto a rig of Pinocchio's human skeleton (18 joints, template order).
@@ -639,11 +669,10 @@ def retarget_pinocchio(
     ``rest_joints`` (18, 3) default to ``load_skeleton("human").scaled_positions``; each rig joint
     follows the file joint of its first child bone in :data:`BONE_CORRESP` (the clavicle file
     joints are unused: the rig's ``shoulders`` frame is shared by the back, head and both
-    shoulders). The anchor is ``hips``; the ankles get ``[motion] pinocchio_foot_pitch_deg``.
-    ``options`` go to :func:`retarget`.
+    shoulders). The anchor is ``hips``; the ankles get ``params.pinocchio_foot_pitch_deg``
+    (MotionParams, default ``default_options().motion``). ``options`` go to :func:`retarget`.
     """
-    from .skeleton import load_skeleton
-
+    params = default_options().motion if params is None else params
     human = load_skeleton("human")
     names = tuple(human.names if names is None else names)
     parents = tuple(human.parents if parents is None else parents)
@@ -655,7 +684,7 @@ def retarget_pinocchio(
         kids = [c for c, p in enumerate(parents) if p == j]
         if kids:
             jmap[names[j]] = source.names[BONE_CORRESP[kids[0] - 1]]
-    pitch = float(stage_params("motion")["pinocchio_foot_pitch_deg"])
+    pitch = float(params.pinocchio_foot_pitch_deg)
     ankles = {n: pitch for n, s in jmap.items() if s in (source.names[3], source.names[7])}
     options.setdefault("anchor", names[2])
     options.setdefault("reference_pitch", ankles)
@@ -668,16 +697,23 @@ def load_motion(
     names: Sequence[str] | None = None,
     parents: Sequence[int] | None = None,
     joint_map: Mapping[str, str] | None = None,
+    *,
+    params: MotionParams | None = None,
     **options,
 ) -> Motion:
     """Read a motion file and retarget it: ``.txt`` a Pinocchio demo motion (human rig), ``.bvh`` BVH.
 
     For BVH, ``names``, ``parents`` and ``rest_joints`` are required and ``joint_map`` defaults to
-    the shared joint names.
+    the shared joint names. ``params`` (MotionParams) is for the demo motions.
     """
     path = Path(path)
     if path.suffix.lower() == ".bvh":
         if rest_joints is None or names is None or parents is None:
             raise MotionError(f"{path}: retargeting a BVH needs the rig's names, parents and rest joints")
-        return retarget(read_bvh(path), names, parents, rest_joints, joint_map, **options)
-    return retarget_pinocchio(read_pinocchio_motion(path), rest_joints, names, parents, **options)
+        out = retarget(read_bvh(path), names, parents, rest_joints, joint_map, **options)
+    else:
+        src = read_pinocchio_motion(path, params)
+        out = retarget_pinocchio(src, rest_joints, names, parents, params=params, **options)
+    if not (np.all(np.isfinite(out.rotations)) and np.all(np.isfinite(out.root_translation))):
+        raise MotionError(f"{path}: the retargeted motion is not finite (degenerate source skeleton?)")
+    return out

@@ -2,8 +2,8 @@
 
 Coordinates are the rig's (y up, the character facing +z); they are shown with y vertical. The
 mesh is a ``Poly3DCollection`` painted back to front (matplotlib's per-face depth sort, so small
-overlaps can show through); the skeleton is drawn on top. Defaults come from ``[preview]`` in
-``configs/stages.toml``.
+overlaps can show through); the skeleton is drawn on top. Defaults come from
+:class:`rigjax.params.PreviewParams` (``default_options().preview``).
 """
 
 from __future__ import annotations
@@ -15,8 +15,11 @@ from matplotlib import colormaps
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
+from PIL import Image
 
-from ._config import stage_params
+from . import deform
+from ._x64 import float64
+from .params import PreviewParams, default_options
 
 __all__ = ["render_frames", "render_motion", "save_gif", "save_png", "weights_image", "bone_colors"]
 
@@ -53,6 +56,7 @@ def render_frames(
     max_faces: int | None = None,
     bounds: tuple[np.ndarray, np.ndarray] | None = None,
     follow: bool = False,
+    params: PreviewParams | None = None,
 ) -> list[np.ndarray]:
     """Render frames of a (posed) mesh and skeleton.
 
@@ -67,15 +71,17 @@ def render_frames(
     bounds : (lo (3,), hi (3,)) region to show; default all frames' extent (so the camera is fixed).
     follow : keep the camera's size but centre each frame horizontally on its own vertices (for
         motions that travel).
+    params : PreviewParams (default ``default_options().preview``): the defaults of ``size``,
+        ``view`` and ``max_faces``.
 
     Returns
     -------
     list of T (height, width, 3) uint8 RGB images.
     """
-    prm = stage_params("preview")
-    size = tuple(size or prm.get("size", (480, 480)))
-    elev, azim = view or prm.get("view", (12.0, -70.0))
-    max_faces = int(max_faces or prm.get("max_faces", 4000))
+    prm = default_options().preview if params is None else params
+    size = tuple(prm.size if size is None else size)
+    elev, azim = prm.view if view is None else view
+    max_faces = int(prm.max_faces if max_faces is None else max_faces)
     dpi = 100
     V = np.asarray(vertices_per_frame, dtype=np.float64)
     if V.ndim == 2:
@@ -168,15 +174,14 @@ def weights_image(
     return render_frames(vertices, f, joints, parents, face_colors=col, **options)[0]
 
 
+@float64
 def render_motion(vertices, faces, weights, motion, *, step: int = 4, method: str = "lbs", **options):
     """Pose a rig with a :class:`rigjax.motion.Motion` every ``step`` frames and render it.
 
-    ``weights`` (V, J-1) bone weights; ``method`` ``"lbs"`` or ``"dqs"``; ``options`` go to
-    :func:`render_frames` (``follow`` defaults to True here). Returns (frames, fps).
+    ``weights`` (V, J-1) bone weights; ``method`` ``"lbs"`` or ``"dqs"``; ``options`` (``params``
+    included) go to :func:`render_frames` (``follow`` defaults to True here). Returns (frames, fps).
     """
     options.setdefault("follow", True)
-    from . import deform
-
     sl = motion.slice(0, None, step)
     tr, pos = deform.pose_bones(sl.rotations, sl.rest_joints, sl.parents, sl.root_translation)
     skin = {"lbs": deform.lbs, "dqs": deform.dqs}[method]
@@ -186,8 +191,6 @@ def render_motion(vertices, faces, weights, motion, *, step: int = 4, method: st
 
 def save_gif(path: str | Path, frames: list[np.ndarray], fps: float) -> Path:
     """Write an animated GIF (looping) of RGB frames at ``fps`` frames per second."""
-    from PIL import Image
-
     path = Path(path)
     if not frames:
         raise ValueError("no frames to save")
@@ -199,8 +202,6 @@ def save_gif(path: str | Path, frames: list[np.ndarray], fps: float) -> Path:
 
 def save_png(path: str | Path, frame: np.ndarray) -> Path:
     """Write one RGB frame as PNG."""
-    from PIL import Image
-
     path = Path(path)
     Image.fromarray(np.asarray(frame, dtype=np.uint8)).save(path)
     return path

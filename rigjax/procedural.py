@@ -8,9 +8,10 @@ its left side at -x (like ``configs/skeletons/human.toml``, where ``lthigh`` is 
 Every joint of the matching template (``human`` resp. ``quadruped``), in the template's joint
 order, sits on a capsule axis endpoint, i.e. at the real centre of the joint, so a rig can be
 checked against ``Character.joints``. Units are arbitrary but realistic (a biped of about 1.7).
-Defaults live in ``configs/stages.toml`` ``[procedural]``; with ``seed=None`` the character is
-exactly symmetric about x = 0, with a seed its lengths and radii vary by ``±variation`` (left and
-right alike, so it stays symmetric). Everything is deterministic for a given seed.
+Defaults are :class:`rigjax.params.ProceduralParams` (``default_options().procedural``); with
+``seed=None`` the character is exactly symmetric about x = 0, with a seed its lengths and radii
+vary by ``±variation`` (left and right alike, so it stays symmetric). Everything is deterministic
+for a given seed.
 
 Small fixtures for tests: :func:`make_sphere`, :func:`make_box`, :func:`make_capsule`,
 :func:`make_open_sphere`, :func:`make_two_spheres`, each returning ``(V (n, 3) float64, F (m, 3)
@@ -23,9 +24,13 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+import manifold3d as m3
 import numpy as np
+import trimesh
 
-from ._config import stage_params
+from .mesh import Mesh, mesh_from_arrays
+from .params import NormalizeParams, ProceduralParams, default_options
+from .skeleton import load_skeleton
 
 #: Pose name -> arm angle below the horizontal, degrees (biped).
 POSES = {"a": 45.0, "t": 0.0}
@@ -75,27 +80,20 @@ class Character:
         """(3,) the ground-truth position of one joint."""
         return self.joints[self.names.index(name)]
 
-    def to_mesh(self):
-        """The :class:`rigjax.mesh.Mesh` of this character (normalized, like a loaded file)."""
-        from .mesh import mesh_from_arrays
+    def to_mesh(self, params: NormalizeParams | None = None) -> Mesh:
+        """The :class:`rigjax.mesh.Mesh` of this character (normalized, like a loaded file;
+        ``params`` as for :func:`rigjax.mesh.mesh_from_arrays`)."""
+        source = f"<procedural {self.skeleton}>"
+        return mesh_from_arrays(self.vertices, self.faces, source=source, params=params)
 
-        return mesh_from_arrays(self.vertices, self.faces, source=f"<procedural {self.skeleton}>")
-
-    def normalized_joints(self, mesh=None) -> np.ndarray:
+    def normalized_joints(self, mesh: Mesh | None = None) -> np.ndarray:
         """(J, 3) the ground-truth joints in the normalized coordinates of ``mesh`` (default: own)."""
         mesh = self.to_mesh() if mesh is None else mesh
         return mesh.to_normalized(self.joints)
 
 
 # ------------------------------------------------------------------------------------------ building
-def _manifold():
-    import manifold3d
-
-    return manifold3d
-
-
 def _sphere(c, r: float, segments: int, squash_z: float = 1.0):
-    m3 = _manifold()
     s = m3.Manifold.sphere(float(r), int(segments))
     if squash_z != 1.0:
         s = s.scale((1.0, 1.0, float(squash_z)))
@@ -103,7 +101,6 @@ def _sphere(c, r: float, segments: int, squash_z: float = 1.0):
 
 
 def _part_solid(p: Part, segments: int):
-    m3 = _manifold()
     spheres = [(p.a, p.ra)] + ([] if np.allclose(p.a, p.b) and p.ra == p.rb else [(p.b, p.rb)])
     spheres += list(p.extra)
     solids = [_sphere(c, r, segments, p.squash_z) for c, r in spheres]
@@ -124,7 +121,6 @@ def _union_symmetric(parts: list[Part], segments: int) -> tuple[np.ndarray, np.n
     The union is cut at x = 0, its x <= 0 half mirrored and the halves united, so every vertex has
     its mirror image among the vertices.
     """
-    m3 = _manifold()
     every = parts + [_mirror_part(p) for p in parts if p.name.startswith("l")]
     solid = m3.Manifold.batch_boolean([_part_solid(p, segments) for p in every], m3.OpType.Add)
     half = solid.trim_by_plane((-1.0, 0.0, 0.0), 0.0)  # keep x <= 0
@@ -137,15 +133,17 @@ def _union_symmetric(parts: list[Part], segments: int) -> tuple[np.ndarray, np.n
     return V, F
 
 
-def _resolve(kind: str, proportions, seed, variation, segments) -> tuple[dict[str, float], int, float]:
-    cfg = stage_params("procedural")
-    base = dict(cfg.get(kind, {}))
+def _resolve(
+    kind: str, proportions, seed, variation, segments, params: ProceduralParams | None
+) -> tuple[dict[str, float], int, float]:
+    cfg = default_options().procedural if params is None else params
+    base = dict(getattr(cfg, kind))
     unknown = set(proportions or {}) - set(base)
     if unknown:
         raise ValueError(f"unknown {kind} proportions {sorted(unknown)} (known: {sorted(base)})")
     base.update(proportions or {})
-    variation = float(cfg.get("variation", 0.1) if variation is None else variation)
-    segments = int(cfg.get("segments", 32) if segments is None else segments)
+    variation = float(cfg.variation if variation is None else variation)
+    segments = int(cfg.segments if segments is None else segments)
     if segments < 8:
         raise ValueError(f"segments must be at least 8, got {segments}")
     if seed is not None and variation > 0:
@@ -158,8 +156,6 @@ def _resolve(kind: str, proportions, seed, variation, segments) -> tuple[dict[st
 
 
 def _character(kind, skeleton, joints: dict[str, np.ndarray], parts, segments, params):
-    from .skeleton import load_skeleton
-
     names = load_skeleton(skeleton).names
     every = dict(joints)
     for n, p in joints.items():  # the right side mirrors the left
@@ -181,25 +177,28 @@ def make_biped(
     variation: float | None = None,
     pose: str | float = "a",
     segments: int | None = None,
+    params: ProceduralParams | None = None,
 ) -> Character:
     """A humanoid with the joints of the ``human`` template as ground truth.
 
     Parameters
     ----------
-    proportions : overrides of ``[procedural.biped]`` (lengths and radii, about metres).
+    proportions : overrides of ``params.biped`` (lengths and radii, about metres).
     seed : None for the exact default proportions; an int varies every length and radius by a
         factor in ``1 ± variation`` (the same for left and right).
-    variation : relative variation with a seed (default ``[procedural] variation``).
+    variation : relative variation with a seed (default ``params.variation``).
     pose : ``"a"`` (arms 45 degrees down, like the template), ``"t"`` (T-pose), or the arm angle
         below the horizontal in degrees.
-    segments : circular segments of every sphere (default ``[procedural] segments``); 32 gives a
+    segments : circular segments of every sphere (default ``params.segments``); 32 gives a
         few thousand vertices.
+    params : ProceduralParams, default ``default_options().procedural``: the default
+        proportions (``params.biped``), ``variation`` and ``segments``.
 
     Returns
     -------
     Character, ``joints`` (18, 3) in ``load_skeleton("human").names`` order.
     """
-    p, segments, variation = _resolve("biped", proportions, seed, variation, segments)
+    p, segments, variation = _resolve("biped", proportions, seed, variation, segments, params)
     angle = POSES[pose.lower()] if isinstance(pose, str) else float(pose)
     if not -10.0 <= angle <= 80.0:
         raise ValueError(f"arm angle {angle} degrees is outside [-10, 80]")
@@ -272,19 +271,20 @@ def make_quadruped(
     seed: int | None = None,
     variation: float | None = None,
     segments: int | None = None,
+    params: ProceduralParams | None = None,
 ) -> Character:
     """A four-legged animal with the joints of the ``quadruped`` template as ground truth.
 
     Parameters
     ----------
-    proportions : overrides of ``[procedural.quadruped]`` (lengths and radii; body length about 1).
-    seed, variation, segments : as for :func:`make_biped`.
+    proportions : overrides of ``params.quadruped`` (lengths and radii; body length about 1).
+    seed, variation, segments, params : as for :func:`make_biped`.
 
     Returns
     -------
     Character, ``joints`` (18, 3) in ``load_skeleton("quadruped").names`` order.
     """
-    p, segments, variation = _resolve("quadruped", proportions, seed, variation, segments)
+    p, segments, variation = _resolve("quadruped", proportions, seed, variation, segments, params)
     y = p["leg_length"]
     hz, sz = -0.5 * p["body_length"], 0.5 * p["body_length"]
     neck = np.array([0.0, y + p["neck_rise"], sz + p["neck_forward"]])
@@ -329,23 +329,18 @@ def _arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
 
 def make_sphere(radius: float = 1.0, subdivisions: int = 3, center=(0.0, 0.0, 0.0)):
     """An icosphere: (V, 3) float64, (F, 3) int64 (642 vertices at 3 subdivisions)."""
-    import trimesh
-
     V, F = _arrays(trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius))
     return V + np.asarray(center, dtype=np.float64), F
 
 
 def make_box(extents=(1.0, 1.0, 1.0), center=(0.0, 0.0, 0.0)):
     """An axis-aligned box of 8 vertices and 12 triangles: (V, 3), (F, 3)."""
-    import trimesh
-
     V, F = _arrays(trimesh.creation.box(extents=extents))
     return V + np.asarray(center, dtype=np.float64), F
 
 
 def make_capsule(length: float = 1.0, radius: float = 0.25, segments: int = 16):
     """A capsule along y, axis from (0, -length/2, 0) to (0, length/2, 0): (V, 3), (F, 3)."""
-    m3 = _manifold()
     a, b = (0.0, -0.5 * length, 0.0), (0.0, 0.5 * length, 0.0)
     solid = m3.Manifold.batch_hull([_sphere(a, radius, segments), _sphere(b, radius, segments)])
     mesh = solid.to_mesh64()

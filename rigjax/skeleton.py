@@ -14,8 +14,9 @@ from typing import Any
 
 import numpy as np
 
-from ._config import CONFIG_DIR, read_toml, stage_params
+from ._config import packaged, read_toml
 from .errors import ConfigError, SkeletonError
+from .params import SkeletonParams, default_options
 
 BUILTIN_SKELETONS = ("human", "quadruped", "horse", "centaur")
 _ALIASES = {"quad": "quadruped"}
@@ -65,10 +66,13 @@ class Skeleton:
         return [i for i, p in enumerate(self.parents) if p == j]
 
 
-def skeleton_from_dict(data: dict[str, Any], source: str = "<dict>") -> Skeleton:
+def skeleton_from_dict(
+    data: dict[str, Any], source: str = "<dict>", params: SkeletonParams | None = None
+) -> Skeleton:
     """Build and validate a :class:`Skeleton` from the TOML layout of ``configs/skeletons``.
 
-    Raises :class:`SkeletonError` naming ``source`` and the problem.
+    A template without ``scale`` gets ``params.default_scale`` (``params`` default
+    ``default_options().skeleton``). Raises :class:`SkeletonError` naming ``source`` and the problem.
     """
 
     def fail(msg: str):
@@ -77,6 +81,8 @@ def skeleton_from_dict(data: dict[str, Any], source: str = "<dict>") -> Skeleton
     joints = data.get("joints")
     if not isinstance(joints, list) or not joints:
         fail("needs a non-empty 'joints' list")
+    if len(joints) < 2:
+        fail("a template needs at least 2 joints (one bone)")
     names: list[str] = []
     parent_names: list[str | None] = []
     positions = []
@@ -131,6 +137,9 @@ def skeleton_from_dict(data: dict[str, Any], source: str = "<dict>") -> Skeleton
         if p >= i:
             fail(f"joint {names[i]!r}: its parent {names[p]!r} must be listed before it")
 
+    if all(p == positions[0] for p in positions):
+        fail("all joints are at one position (a template needs bones of some length)")
+
     symmetric = [-1] * len(names)
     paired: set[str] = set()
     for pair in data.get("symmetric", []):
@@ -157,7 +166,10 @@ def skeleton_from_dict(data: dict[str, Any], source: str = "<dict>") -> Skeleton
                 fail(f"'{key}' names {x!r}, which is not a joint")
         return tuple(n in vals for n in names)
 
-    scale = data.get("scale", stage_params("skeleton").get("default_scale", 0.35))
+    if "scale" in data:
+        scale = data["scale"]
+    else:
+        scale = (default_options().skeleton if params is None else params).default_scale
     if not isinstance(scale, int | float) or not math.isfinite(scale) or scale <= 0:
         fail(f"'scale' must be a positive number, got {scale!r}")
     return Skeleton(
@@ -172,14 +184,20 @@ def skeleton_from_dict(data: dict[str, Any], source: str = "<dict>") -> Skeleton
     )
 
 
-def load_skeleton(spec: str | Path | Skeleton = "human") -> Skeleton:
-    """A built-in template by name (human, quadruped, horse, centaur) or a TOML file path."""
+def load_skeleton(spec: str | Path | Skeleton = "human", params: SkeletonParams | None = None) -> Skeleton:
+    """A built-in template by name (human, quadruped, horse, centaur) or a TOML file path.
+
+    ``params`` (SkeletonParams, default ``default_options().skeleton``) gives the scale of a
+    template that has none. A :class:`Skeleton` is returned as it is (if it has a bone).
+    """
     if isinstance(spec, Skeleton):
+        if spec.n_joints < 2:
+            raise SkeletonError(f"skeleton {spec.name!r}: a template needs at least 2 joints (one bone)")
         return spec
     s = str(spec)
     s = _ALIASES.get(s, s)
     if s in BUILTIN_SKELETONS:
-        path = CONFIG_DIR / "skeletons" / f"{s}.toml"
+        path = packaged("skeletons", f"{s}.toml")
     else:
         path = Path(s)
         if not path.suffix:
@@ -190,7 +208,7 @@ def load_skeleton(spec: str | Path | Skeleton = "human") -> Skeleton:
         data = read_toml(path)
     except ConfigError as e:
         raise SkeletonError(str(e)) from None
-    return skeleton_from_dict(data, source=str(path))
+    return skeleton_from_dict(data, source=str(path), params=params)
 
 
 @dataclass(frozen=True, eq=False)

@@ -18,16 +18,20 @@ from __future__ import annotations
 import time
 from typing import Any, Protocol
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.sparse.csgraph import connected_components
 
-from ._config import stage_params
+from ._x64 import float64
 from .errors import SkinningError
+from .field import SignedDistance
+from .geometry import point_segment_distance_jax, point_segment_distances
+from .params import SkinParams, default_options
 
 __all__ = [
-    "IglSignedDistance",
     "bone_heat",
     "bone_heat_arrays",
     "bone_heat_jax",
@@ -36,90 +40,12 @@ __all__ = [
     "heat_mask",
     "heat_system",
     "line_of_sight",
-    "segment_distances",
-    "skin_params",
 ]
-
-#: Used when a key is missing from ``[skin]`` of configs/stages.toml (Pinocchio's values).
-_DEFAULTS: dict[str, Any] = {
-    "heat_weight": 1.0,
-    "visibility_tolerance": 0.002,
-    "visibility_steps": 100,
-    "cone_dot": 0.5,
-    "tie_factor": 1.00001,
-    "min_weight": 1e-8,
-    "max_weight": 1.0,
-    "cot_epsilon": 1e-6,
-    "distance_epsilon": 1e-8,
-    "area_epsilon": 1e-10,
-    "sign_type": "fast_winding_number",
-    "lipschitz_skip": True,
-}
-
 
 class ScalarField(Protocol):
     """Anything with a numpy ``value(P (N, 3)) -> (N,)`` signed distance (negative inside)."""
 
     def value(self, P: np.ndarray) -> np.ndarray: ...
-
-
-class IglSignedDistance:
-    """Signed distance to a triangle mesh by libigl (negative inside), trees built once.
-
-    The distance is exact (``igl.AABB``). ``sign_type`` picks the inside test:
-    ``"fast_winding_number"`` (default; a cached ``igl.FastWindingNumberBVH``, robust on open or
-    self-intersecting meshes, its winding-number error ~4e-3 matters only on the surface, where the
-    sign does not), ``"winding_number"`` (exact, ~7x slower) or ``"pseudonormal"`` (exact on
-    closed manifold meshes only).
-    """
-
-    SIGN_TYPES = ("fast_winding_number", "winding_number", "pseudonormal")
-
-    def __init__(self, V: np.ndarray, F: np.ndarray, sign_type: str = "fast_winding_number"):
-        import igl
-
-        if sign_type not in self.SIGN_TYPES:
-            raise SkinningError(f"unknown sign_type {sign_type!r} (use one of {', '.join(self.SIGN_TYPES)})")
-        self.sign_type = sign_type
-        self._V = np.ascontiguousarray(V, dtype=np.float64)
-        self._F = np.ascontiguousarray(F, dtype=np.int64)
-        self._tree = igl.AABB()
-        self._tree.init(self._V, self._F)
-        if sign_type == "fast_winding_number":
-            self._fwn = igl.FastWindingNumberBVH()
-            self._fwn.init(self._V, self._F, 2)
-        self.evaluations = 0
-
-    def value(self, P: np.ndarray) -> np.ndarray:
-        """(N, 3) points -> (N,) signed distances."""
-        import igl
-
-        P = np.ascontiguousarray(P, dtype=np.float64).reshape(-1, 3)
-        self.evaluations += len(P)
-        if len(P) == 0:
-            return np.zeros(0)
-        if self.sign_type == "pseudonormal":
-            t = igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_PSEUDONORMAL
-            return np.asarray(igl.signed_distance(P, self._V, self._F, sign_type=t)[0], dtype=np.float64)
-        d = np.sqrt(np.asarray(self._tree.squared_distance(self._V, self._F, P)[0], dtype=np.float64))
-        if self.sign_type == "fast_winding_number":
-            w = np.asarray(self._fwn.winding_number(P))
-        else:
-            w = np.asarray(igl.winding_number(self._V, self._F, P))
-        return np.where(w > 0.5, -d, d)
-
-
-def skin_params(params: dict[str, Any] | None = None) -> dict[str, Any]:
-    """``[skin]`` of configs/stages.toml over the built-in defaults, updated by ``params``.
-
-    ``params`` may be flat (``{"heat_weight": 2.0}``) or nested (``{"skin": {...}}``).
-    """
-    p = dict(_DEFAULTS)
-    p.update(stage_params("skin"))
-    if params:
-        nested = params.get("skin")
-        p.update(nested if isinstance(nested, dict) else params)
-    return p
 
 
 def bone_segments(joints: np.ndarray, parents) -> tuple[np.ndarray, np.ndarray]:
@@ -136,18 +62,6 @@ def bone_segments(joints: np.ndarray, parents) -> tuple[np.ndarray, np.ndarray]:
         b = int(np.flatnonzero(bad)[0]) + 1
         raise SkinningError(f"joint {b} has invalid parent {int(P[b])} (must be another joint)")
     return J[1:], J[P[1:]]
-
-
-def segment_distances(X: np.ndarray, heads: np.ndarray, tails: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Distance from points to segments: ``(d (N, B), closest points (N, B, 3))``."""
-    X = np.asarray(X, dtype=np.float64)
-    AC = tails - heads  # (B, 3)
-    L2 = np.einsum("bk,bk->b", AC, AC)
-    rel = X[:, None, :] - heads[None]
-    t = np.einsum("nbk,bk->nb", rel, AC) / np.where(L2 > 0, L2, 1.0)
-    t = np.clip(t, 0.0, 1.0)
-    proj = heads[None] + t[..., None] * AC[None]
-    return np.linalg.norm(X[:, None, :] - proj, axis=-1), proj
 
 
 def _face_geometry(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -277,7 +191,7 @@ def line_of_sight(
 
 
 def bone_heat(
-    mesh, joints: np.ndarray, parents, *, field: ScalarField | None = None, params: dict | None = None
+    mesh, joints: np.ndarray, parents, *, field: ScalarField | None = None, params: SkinParams | None = None
 ) -> tuple[np.ndarray, dict[str, Any]]:
     """Bone-heat weights of a :class:`~rigjax.mesh.Mesh`.
 
@@ -287,8 +201,9 @@ def bone_heat(
     joints : (J, 3) float, joint positions in normalized units.
     parents : (J,) int, parent of each joint (-1 for the root).
     field : optional object with numpy ``value(P (N, 3)) -> (N,)`` signed distance (negative
-        inside), e.g. :class:`rigjax.field.DistanceField`; default: exact libigl distance.
-    params : optional overrides of ``[skin]`` (flat or ``{"skin": {...}}``).
+        inside), e.g. :class:`rigjax.field.DistanceField`; default: the exact
+        :class:`rigjax.field.SignedDistance`.
+    params : SkinParams, default ``default_options().skin``.
 
     Returns
     -------
@@ -305,7 +220,7 @@ def bone_heat_arrays(
     parents,
     *,
     field: ScalarField | None = None,
-    params: dict | None = None,
+    params: SkinParams | None = None,
 ) -> tuple[np.ndarray, dict[str, Any]]:
     """Bone-heat weights for raw arrays ``V (V, 3)`` normalized, ``F (F, 3)`` int.
 
@@ -316,15 +231,15 @@ def bone_heat_arrays(
     heat anywhere; they take heat from their nearest bones regardless of visibility), and
     ``zero_rows`` (vertices whose weights all fell below ``min_weight``; they get their nearest bone).
     """
-    p = skin_params(params)
+    p = default_options().skin if params is None else params
     t0 = time.perf_counter()
     V, F, hot, d, S, report = _heat_mask(V, F, joints, parents, field, p)
     sec = report["seconds"]
 
     t = time.perf_counter()
     dmin = d.min(axis=1)
-    HS = hot.sum(axis=1) * p["heat_weight"] / (p["distance_epsilon"] + dmin) ** 2 * (p["area_epsilon"] + S)
-    A = heat_system(V, F, HS, p["cot_epsilon"])
+    HS = hot.sum(axis=1) * p.heat_weight / (p.distance_epsilon + dmin) ** 2 * (p.area_epsilon + S)
+    A = heat_system(V, F, HS, p.cot_epsilon)
     rhs = np.where(hot, HS[:, None], 0.0)
     sec["assembly"] = time.perf_counter() - t
 
@@ -337,8 +252,8 @@ def bone_heat_arrays(
 
     t = time.perf_counter()
     w = np.where(np.isfinite(w), w, 0.0)
-    w = np.minimum(w, p["max_weight"])
-    w = np.where(w > p["min_weight"], w, 0.0)
+    w = np.minimum(w, p.max_weight)
+    w = np.where(w > p.min_weight, w, 0.0)
     tot = w.sum(axis=1)
     zero = tot <= 0
     if zero.any():
@@ -359,7 +274,7 @@ def heat_mask(
     parents,
     *,
     field: ScalarField | None = None,
-    params: dict | None = None,
+    params: SkinParams | None = None,
 ) -> tuple[np.ndarray, dict[str, Any]]:
     """Which bones heat each vertex: ``(hot (V, B) bool, report)``.
 
@@ -368,7 +283,8 @@ def heat_mask(
     heat of vertex i is ``hot[i].sum() * heat_weight / (1e-8 + dmin_i)^2``. This is the discrete,
     non-differentiable part of bone heat; :func:`bone_heat_jax` takes it as given.
     """
-    _, _, hot, _, _, report = _heat_mask(V, F, joints, parents, field, skin_params(params))
+    p = default_options().skin if params is None else params
+    _, _, hot, _, _, report = _heat_mask(V, F, joints, parents, field, p)
     return hot, report
 
 
@@ -385,9 +301,9 @@ def _heat_mask(V, F, joints, parents, field, p):
     t = time.perf_counter()
 
     # Nearest bones (ties within tie_factor share the heat).
-    d, proj = segment_distances(V, heads, tails)
+    d = point_segment_distances(V, heads, tails)
     dmin = d.min(axis=1)
-    tied = d <= p["tie_factor"] * dmin[:, None]
+    tied = d <= p.tie_factor * dmin[:, None]
     S, normals = _face_geometry(V, F)
     sec["distance"] = time.perf_counter() - t
 
@@ -396,20 +312,24 @@ def _heat_mask(V, F, joints, parents, field, p):
     # tied ones (1.00001) receive heat, so the extra tests cannot change the weights.
     t = time.perf_counter()
     vi, bi = np.nonzero(tied)
-    off = V[vi] - proj[vi, bi]
+    proj = _closest_points(V[vi], heads[bi], tails[bi])  # on the tied bones
+    off = V[vi] - proj
     ln = np.linalg.norm(off, axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
-        cone = np.einsum("nk,nk->n", off / ln[:, None], normals[vi]) > p["cone_dot"]
+        cone = np.einsum("nk,nk->n", off / ln[:, None], normals[vi]) > p.cone_dot
     exact = field is None
     if exact:
-        field = IglSignedDistance(V, F, p["sign_type"])
+        try:
+            field = SignedDistance(V, F, p.sign_type)
+        except ValueError as e:
+            raise SkinningError(str(e)) from None
     sight, calls = line_of_sight(
         field,
         V[vi[cone]],
-        proj[vi[cone], bi[cone]],
-        p["visibility_tolerance"],
-        int(p["visibility_steps"]),
-        lipschitz_skip=bool(p["lipschitz_skip"]) and exact,
+        proj[cone],
+        p.visibility_tolerance,
+        int(p.visibility_steps),
+        lipschitz_skip=bool(p.lipschitz_skip) and exact,
         start_values=np.zeros(int(cone.sum())),  # the walks start at mesh vertices: distance 0
     )
     vis = np.zeros(len(vi), bool)
@@ -436,9 +356,17 @@ def _heat_mask(V, F, joints, parents, field, p):
         "fallback_components": int(len(np.unique(comp[cold]))),
         "fallback_vertices": int(cold.sum()),
     }
-    if isinstance(field, IglSignedDistance):
-        report["field_evaluations"] = int(field.evaluations)
+    if isinstance(field, SignedDistance):
+        report["field_evaluations"] = int(field.queries)
     return V, F, hot, d, S, report
+
+
+def _closest_points(X: np.ndarray, heads: np.ndarray, tails: np.ndarray) -> np.ndarray:
+    """(N, 3) closest point of segment ``heads[n]``-``tails[n]`` (N, 3) to ``X[n]`` (N, 3)."""
+    AC = tails - heads
+    L2 = np.einsum("nk,nk->n", AC, AC)
+    t = np.einsum("nk,nk->n", X - heads, AC) / np.where(L2 > 0, L2, 1.0)
+    return heads + np.clip(t, 0.0, 1.0)[:, None] * AC
 
 
 def _factor(A: sp.csc_matrix):
@@ -453,8 +381,9 @@ def _factor(A: sp.csc_matrix):
         raise SkinningError(f"bone-heat system could not be factored ({e})") from None
 
 
+@float64
 def bone_heat_jax(
-    V: np.ndarray, F: np.ndarray, joints, parents, hot: np.ndarray, *, params: dict | None = None
+    V: np.ndarray, F: np.ndarray, joints, parents, hot: np.ndarray, *, params: SkinParams | None = None
 ):
     """Bone-heat weights as a JAX function of the joints, with the heat mask held fixed.
 
@@ -464,6 +393,7 @@ def bone_heat_jax(
     joints : (J, 3) JAX or numpy array, normalized units; differentiable (``jax.grad``, ``jvp``).
     parents : (J,) int.
     hot : (V, J-1) bool from :func:`heat_mask` (visibility is discrete, so it is not differentiated).
+    params : SkinParams, default ``default_options().skin``.
 
     Returns
     -------
@@ -474,10 +404,7 @@ def bone_heat_jax(
     ``sum_b lambda_b (chi_b - w_b)`` with ``lambda = A^-1 g`` (A is symmetric: the same factor).
     Only reverse mode is defined.
     """
-    import jax
-    import jax.numpy as jnp
-
-    p = skin_params(params)
+    p = default_options().skin if params is None else params
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F).astype(np.int64)
     P = np.asarray(parents).astype(np.int64).reshape(-1)
@@ -487,7 +414,7 @@ def bone_heat_jax(
     if n != len(V) or B != len(P) - 1:
         raise SkinningError(f"hot must be ({len(V)}, {len(P) - 1}), got {chi.shape}")
     S, _ = _face_geometry(V, F)
-    K = heat_system(V, F, np.zeros(n), p["cot_epsilon"])  # -L
+    K = heat_system(V, F, np.zeros(n), p.cot_epsilon)  # -L
     cache: dict[bytes, Any] = {}
 
     def factor(h):
@@ -515,17 +442,12 @@ def bone_heat_jax(
     solve.defvjp(solve_fwd, solve_bwd)
 
     J = jnp.asarray(joints, dtype=jnp.float64)
-    heads, tails = J[1:], J[P[1:]]
-    AC = tails - heads
-    L2 = jnp.sum(AC * AC, axis=1)
-    rel = V[:, None, :] - heads[None]
-    t = jnp.clip(jnp.einsum("nbk,bk->nb", rel, AC) / jnp.where(L2 > 0, L2, 1.0), 0.0, 1.0)
-    d = jnp.linalg.norm(rel - t[..., None] * AC[None], axis=-1)
+    d = point_segment_distance_jax(jnp.asarray(V), J[1:], J[P[1:]]).T  # (V, B)
     dmin = jnp.min(d, axis=1)
-    HS = chi.sum(axis=1) * p["heat_weight"] / (p["distance_epsilon"] + dmin) ** 2 * (p["area_epsilon"] + S)
+    HS = chi.sum(axis=1) * p.heat_weight / (p.distance_epsilon + dmin) ** 2 * (p.area_epsilon + S)
     w = solve(HS)
-    w = jnp.minimum(w, p["max_weight"])
-    w = jnp.where(w > p["min_weight"], w, 0.0)
+    w = jnp.minimum(w, p.max_weight)
+    w = jnp.where(w > p.min_weight, w, 0.0)
     tot = jnp.sum(w, axis=1, keepdims=True)
     nearest = jax.nn.one_hot(jnp.argmin(d, axis=1), B, dtype=jnp.float64)
     return jnp.where(tot > 0, w / jnp.where(tot > 0, tot, 1.0), nearest)

@@ -15,9 +15,10 @@ import scipy.sparse as sps
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from ._config import stage_params
+from ._x64 import float64
 from .field import DistanceField, build_distance_field, trilinear_gradient, trilinear_value
 from .graph import Graph, Spheres, graph_from_edges
+from .params import FieldParams, MedialParams, SpheresParams, default_options
 
 #: (8, 3) the cube's corner directions (+-1, +-1, +-1).
 _SIGNS = np.array([[1 if (b >> a) & 1 else -1 for a in range(3)] for b in range(8)], dtype=np.float64)
@@ -107,7 +108,7 @@ def _face_grid(n: int) -> np.ndarray:
 
 
 def medial_samples(
-    field: DistanceField, tolerance: float | None = None, params: dict | None = None
+    field: DistanceField, tolerance: float | None = None, params: MedialParams | None = None
 ) -> Spheres:
     """Samples of the medial surface as spheres (centre, inside depth), largest first.
 
@@ -119,8 +120,9 @@ def medial_samples(
     Parameters
     ----------
     field : DistanceField.
-    tolerance : float, grid step (normalized units); default ``[field] tolerance``.
-    params : dict of stage sections overriding ``configs/stages.toml`` (uses ``[medial]``).
+    tolerance : float, grid step (normalized units), the field's build tolerance; default
+        ``default_options().field.tolerance``.
+    params : MedialParams, default ``default_options().medial``.
 
     Returns
     -------
@@ -135,11 +137,11 @@ def medial_samples(
     the others by the cell's second derivatives, and only undecided points get all 8 gradients: the
     result is the point-by-point definition's (the tests check it against brute force).
     """
-    tol = float(stage_params("field", params)["tolerance"] if tolerance is None else tolerance)
-    mp = stage_params("medial", params)
-    min_depth = float(mp["min_depth_factor"]) * tol
-    min_dot = float(mp["min_dot"])
-    eps = tol * float(mp["offset_factor"])
+    tol = float(default_options().field.tolerance if tolerance is None else tolerance)
+    mp = default_options().medial if params is None else params
+    min_depth = float(mp.min_depth_factor) * tol
+    min_dot = float(mp.min_dot)
+    eps = tol * float(mp.offset_factor)
     lo_all, size_all, _, corners = field._np()
     cmin = corners.min(axis=1)
     leaf = field.leaf_nodes()
@@ -198,13 +200,17 @@ def medial_samples(
     return Spheres(P[order], depth[order])
 
 
-def pack_spheres(samples: Spheres, max_spheres: int | None = None, params: dict | None = None) -> Spheres:
+def pack_spheres(
+    samples: Spheres, max_spheres: int | None = None, params: SpheresParams | None = None
+) -> Spheres:
     """Greedy packing, largest first: keep a sample unless its centre is strictly inside a kept sphere.
 
     Like Pinocchio, the loop stops once more than ``max_spheres`` are kept, so at most
     ``max_spheres + 1`` come back. ``samples`` must be sorted by decreasing radius.
+    ``max_spheres`` overrides ``params.max_spheres`` (``params`` default ``default_options().spheres``).
     """
-    cap = int(stage_params("spheres", params)["max_spheres"] if max_spheres is None else max_spheres)
+    params = default_options().spheres if params is None else params
+    cap = int(params.max_spheres if max_spheres is None else max_spheres)
     C, r = samples.centres, samples.radii
     covered = np.zeros(len(r), dtype=bool)
     kept: list[int] = []
@@ -245,16 +251,17 @@ def _gabriel(C: np.ndarray, pairs: np.ndarray) -> np.ndarray:
     return ok
 
 
-def build_graph(spheres: Spheres, field: DistanceField, params: dict | None = None) -> Graph:
+def build_graph(spheres: Spheres, field: DistanceField, params: SpheresParams | None = None) -> Graph:
     """Connect packed spheres (Pinocchio's ``connectSamples``).
 
     An edge joins i and j if the spheres intersect (|ci - cj| < ri + rj); otherwise if the pair is a
     Gabriel pair (no other centre strictly inside the ball with diameter ci-cj) and the field stays
-    <= -``graph_depth_fraction`` * min(ri, rj) at ``graph_samples`` points along the segment.
+    <= -``graph_depth_fraction`` * min(ri, rj) at ``graph_samples`` points along the segment
+    (``params``: SpheresParams, default ``default_options().spheres``).
     """
-    sp = stage_params("spheres", params)
-    n_samples = int(sp["graph_samples"])
-    frac = float(sp["graph_depth_fraction"])
+    sp = default_options().spheres if params is None else params
+    n_samples = int(sp.graph_samples)
+    frac = float(sp.graph_depth_fraction)
     C, r = spheres.centres, spheres.radii
     n = len(r)
     i, j = np.triu_indices(n, k=1)
@@ -305,25 +312,33 @@ class Discretization:
     counts: dict = dc_field(default_factory=dict)
 
 
-def discretize(mesh, params: dict | None = None) -> Discretization:
+@float64
+def discretize(
+    mesh,
+    *,
+    field: FieldParams | None = None,
+    medial: MedialParams | None = None,
+    spheres: SpheresParams | None = None,
+) -> Discretization:
     """Distance field, medial samples, sphere packing and graph of a normalized mesh.
 
-    ``params`` maps stage sections (``field``, ``medial``, ``spheres``) to overrides of
-    ``configs/stages.toml``.
+    ``field``, ``medial``, ``spheres``: the parameters of each step (default the sections of
+    :func:`rigjax.params.default_options`).
     """
-    fp = stage_params("field", params)
+    opts = default_options()
+    fp = opts.field if field is None else field
     timings = {}
     t0 = time.perf_counter()
-    field = build_distance_field(mesh, fp["tolerance"], fp["max_depth"])
+    dist = build_distance_field(mesh, params=fp)
     t1 = time.perf_counter()
-    medial = medial_samples(field, fp["tolerance"], params)
+    samples = medial_samples(dist, fp.tolerance, medial)
     t2 = time.perf_counter()
-    spheres = pack_spheres(medial, params=params)
+    packed = pack_spheres(samples, params=spheres)
     t3 = time.perf_counter()
-    graph = build_graph(spheres, field, params)
+    graph = build_graph(packed, dist, spheres)
     t4 = time.perf_counter()
     timings.update(distfield=t1 - t0, medial=t2 - t1, pack=t3 - t2, graph=t4 - t3)
-    st = field.stats
+    st = dist.stats
     n = graph.n
     A = sps.coo_matrix((np.ones(len(graph.edges)), tuple(graph.edges.T)), shape=(n, n))
     counts = {
@@ -331,9 +346,9 @@ def discretize(mesh, params: dict | None = None) -> Discretization:
         "octree_leaves": st["leaves"],
         "octree_maxlevel": st["max_level"],
         "exact_queries": st["exact_queries"],
-        "medial": len(medial),
-        "spheres": len(spheres),
+        "medial": len(samples),
+        "spheres": len(packed),
         "edges": len(graph.edges),
         "graph_components": int(connected_components(A, directed=False)[0]) if n else 0,
     }
-    return Discretization(field, medial, spheres, graph, timings, counts)
+    return Discretization(dist, samples, packed, graph, timings, counts)

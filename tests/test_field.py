@@ -1,5 +1,6 @@
 """The octree distance field: exact distances, the split rule, the reference octrees, the JAX lookup."""
 
+import dataclasses
 import functools
 import re
 
@@ -12,17 +13,21 @@ import trimesh
 from conftest import require_shared
 
 import rigjax.field as fieldmod
-from rigjax._config import stage_params
 from rigjax.field import (
     DistanceField,
+    SignedDistance,
     build_distance_field,
-    exact_signed_distance,
     field_gradient,
     field_value,
 )
 from rigjax.mesh import load_mesh, mesh_from_arrays
+from rigjax.params import default_options
 
-TOL = stage_params("field")["tolerance"]
+TOL = default_options().field.tolerance
+
+
+def exact_signed_distance(V, F, P):
+    return SignedDistance(V, F)(P)
 
 
 def _reference_stats(name: str) -> dict:
@@ -78,9 +83,9 @@ def test_exact_distance_sign_witnesses_agree_with_winding_number():
     rng = np.random.default_rng(1)
     P = rng.uniform(0.02, 0.98, (3000, 3))
     W = P[:, None, :] + rng.normal(0, 0.02, (3000, 4, 3))
-    plain = fieldmod.ExactDistance(mesh.vertices, mesh.faces)
+    plain = SignedDistance(mesh.vertices, mesh.faces)
     wv = plain(W.reshape(-1, 3)).reshape(3000, 4)
-    witnessed = fieldmod.ExactDistance(mesh.vertices, mesh.faces)
+    witnessed = SignedDistance(mesh.vertices, mesh.faces)
     np.testing.assert_allclose(witnessed(P, W, wv), plain(P), atol=0)
     assert witnessed.winding_queries < len(P)  # the witnesses did decide some signs
 
@@ -90,7 +95,7 @@ def test_sphere_field_accuracy():
     f = build_distance_field(mesh)
     st = f.stats
     assert st["leaves"] == len(f.leaves()[0]) and st["nodes"] == 1 + 8 * (st["nodes"] - st["leaves"])
-    assert (st["nodes"] - 1) % 8 == 0 and 2 <= st["max_level"] <= stage_params("field")["max_depth"]
+    assert (st["nodes"] - 1) % 8 == 0 and 2 <= st["max_level"] <= default_options().field.max_depth
     assert len(f.size) & (len(f.size) - 1) == 0  # padded to a power of two
     c = mesh.vertices.mean(0)
     R = np.linalg.norm(mesh.vertices - c, axis=1).max()
@@ -246,3 +251,38 @@ def test_open_and_two_component_meshes():
     v = f.value(centres)
     assert np.all(v < -0.1)
     assert f.value(centres.mean(0)[None])[0] > 0
+
+
+def test_field_params_change_the_octree():
+    """A coarser tolerance or a shallower depth in FieldParams gives a smaller tree; the keyword
+    overrides win over the params object."""
+    mesh = _sphere()
+    base = default_options().field
+    fine = build_distance_field(mesh, params=base).stats
+    coarse = build_distance_field(mesh, params=dataclasses.replace(base, tolerance=0.02)).stats
+    shallow = build_distance_field(mesh, params=dataclasses.replace(base, max_depth=4)).stats
+    assert coarse["nodes"] < fine["nodes"]
+    assert shallow["max_level"] == 4 < fine["max_level"]
+    coarse_params = dataclasses.replace(base, tolerance=0.02)
+    overridden = build_distance_field(mesh, tolerance=base.tolerance, params=coarse_params)
+    assert overridden.stats["nodes"] == fine["nodes"]
+
+
+def test_signed_distance_sign_types_agree_off_the_surface():
+    mesh = _sphere()
+    P = np.random.default_rng(5).uniform(0, 1, (500, 3))
+    vals = {t: SignedDistance(mesh.vertices, mesh.faces, t).value(P) for t in SignedDistance.SIGN_TYPES}
+    exact = vals["winding_number"]
+    assert np.any(exact < 0) and np.any(exact > 0)
+    for t, v in vals.items():
+        np.testing.assert_allclose(v, exact, atol=1e-12, err_msg=t)
+    with pytest.raises(ValueError, match="sign_type"):
+        SignedDistance(mesh.vertices, mesh.faces, "parity")
+
+
+def test_field_functions_are_float64_without_global_x64():
+    f = build_distance_field(_sphere())
+    with jax.enable_x64(False):
+        v = field_value(f, np.full((2, 3), 0.5))
+        g = field_gradient(f, np.full((2, 3), 0.5))
+    assert v.dtype == jnp.float64 and g.dtype == jnp.float64

@@ -9,11 +9,14 @@ from pathlib import Path
 import numpy as np
 import pygltflib as gl
 import pytest
+from conftest import require_shared
 from scipy.spatial.transform import Rotation
 
-from rigjax import deform
+from rigjax import deform, motion
 from rigjax.io.gltf import GltfError, limit_influences, write_rig_glb
 from rigjax.motion import Motion
+from rigjax.params import GltfParams
+from rigjax.skeleton import load_skeleton
 
 HERE = Path(__file__).resolve().parent
 # a chain up the y axis (0..5) and a side branch (6) off joint 2
@@ -219,6 +222,25 @@ def test_limit_influences_brute_force():
         assert np.all(top[i, len(keep) :] == 0) and np.all(idx[i, len(keep) :] == 0)
 
 
+def test_gltf_params_set_the_influences(tmp_path):
+    """``params.max_influences`` caps the joints per vertex; the keyword wins over it."""
+    v, f = _tube()
+    bw = _bone_weights(v, False)  # every bone weighted: 4 joints per vertex by default
+
+    def used(path):
+        g, blob = _load(path)
+        return (_acc(g, blob, g.meshes[0].primitives[0].attributes.WEIGHTS_0) > 0).sum(1)
+
+    assert used(write_rig_glb(tmp_path / "d.glb", v, f, REST, PARENTS, NAMES, bw)).max() == 4
+    k2 = GltfParams(max_influences=2)
+    two = write_rig_glb(tmp_path / "p.glb", v, f, REST, PARENTS, NAMES, bw, params=k2)
+    assert used(two).max() == 2 and used(two).min() >= 1
+    one = write_rig_glb(tmp_path / "k.glb", v, f, REST, PARENTS, NAMES, bw, max_influences=1, params=k2)
+    assert used(one).max() == 1
+    with pytest.raises(GltfError, match="max_influences"):
+        write_rig_glb(tmp_path / "x.glb", v, f, REST, PARENTS, NAMES, bw, params=GltfParams(max_influences=5))
+
+
 def test_inconsistent_inputs_raise(tmp_path):
     v, f = _tube()
     bw = _bone_weights(v, True)
@@ -308,11 +330,6 @@ def test_khronos_validator_catches_a_broken_file(tmp_path, validator):
 
 
 def test_retargeted_demo_walk_exports_a_valid_animated_rig(tmp_path, validator):
-    from conftest import require_shared
-
-    from rigjax import motion
-    from rigjax.skeleton import load_skeleton
-
     m = motion.load_motion(require_shared("corpus", "motion", "walk.txt")).slice(0, 600)
     human = load_skeleton("human")
     rest = human.scaled_positions

@@ -6,6 +6,7 @@ from conftest import require_shared
 
 from rigjax.errors import RigError, SkinningError
 from rigjax.io.pinocchio import (
+    format_exact,
     format_number,
     read_attachment_out,
     read_skeleton_out,
@@ -13,6 +14,7 @@ from rigjax.io.pinocchio import (
     write_attachment_out,
     write_skeleton_out,
 )
+from rigjax.skeleton import load_skeleton
 
 REF_NAMES = ["test", "cheb"] + [f"Model{i}" for i in range(1, 9)]
 
@@ -80,10 +82,33 @@ def test_skeleton_write_read_values(tmp_path):
     J = np.array([[0.0, 1.0, 2.0], [-0.125, 3.14159265, 1e-7], [10.5, -2.0, 0.333333333]])
     P = np.array([-1, 0, 1])
     path = write_skeleton_out(tmp_path / "s.out", J, P)
-    assert path.read_text().splitlines()[1] == "1 -0.125 3.14159 1e-07 0"
+    assert path.read_text().splitlines()[1] == "1 -0.125 3.14159265 1e-07 0"  # %g, more digits if needed
     J2, P2 = read_skeleton_out(path)
-    np.testing.assert_allclose(J2, J, rtol=1e-5)
+    np.testing.assert_array_equal(J2, J)
     assert P2.tolist() == P.tolist()
+
+
+def test_format_exact_is_cpp_text_or_the_fewest_exact_digits():
+    rng = np.random.default_rng(3)
+    xs = np.concatenate([rng.normal(size=200) * 10.0 ** rng.integers(-8, 9, 200), [0.0, -0.0, 1e7 + 0.1]])
+    for x in xs:
+        s = format_exact(x)
+        assert float(s) == x
+        if float(format_number(x)) == x:
+            assert s == format_number(x)  # what the original prints, when that is exact
+        else:
+            n = len(s.lstrip("-").split("e")[0].replace(".", "").lstrip("0"))
+            assert float(f"{x:.{n - 1}g}") != x  # one digit fewer would not read back
+    assert format_exact(1234567.0) == "1234567" and format_exact(1234570.0) == "1.23457e+06"
+
+
+def test_skeleton_out_keeps_joints_at_a_large_offset(tmp_path):
+    human = load_skeleton("human")
+    J = human.scaled_positions * 1.7 + np.array([1e7, -2.5e7, 3e7])
+    path = write_skeleton_out(tmp_path / "s.out", J, human.parents)
+    J2, _ = read_skeleton_out(path)
+    np.testing.assert_array_equal(J2, J)
+    assert np.abs(J2 - J).max() <= 1e-6
 
 
 @pytest.mark.parametrize(

@@ -1,8 +1,11 @@
 """Mesh intake: readers, repairs, diagnostics, normalization against the original, errors."""
 
+import dataclasses
 import hashlib
 import json
 import re
+import struct
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -11,8 +14,9 @@ from conftest import REFERENCE, require_shared
 from scipy.spatial import cKDTree
 
 from rigjax.errors import MeshError
-from rigjax.mesh import Mesh, load_mesh, mesh_from_arrays
-from rigjax.procedural import make_box, make_open_sphere, make_sphere, make_two_spheres
+from rigjax.mesh import Mesh, load_mesh, mesh_from_arrays, read_obj
+from rigjax.params import default_options
+from rigjax.procedural import make_biped, make_box, make_open_sphere, make_sphere, make_two_spheres
 
 REFERENCE_MESHES = {
     "test": ("pinocchio_demo", "test.obj"),
@@ -161,6 +165,102 @@ def test_obj_reader(tmp_path):
     )  # fan (a0, a[j-1], a[j]); -1 is the last vertex read so far
     assert m.diagnostics["polygons_triangulated"] == 1
     np.testing.assert_allclose(m.input_vertices[4], [0.5, 1.5, 0.0])
+
+
+def test_read_obj_keeps_the_file_order(tmp_path):
+    V, F = make_sphere(subdivisions=1)
+    path = write_obj(tmp_path / "s.obj", V[::-1], (len(V) - 1 - F)[:, ::-1])
+    Vr, Fr, info = read_obj(path)
+    np.testing.assert_array_equal(Vr, obj_vertices(path))
+    np.testing.assert_array_equal(Fr, (len(V) - 1 - F)[:, ::-1])
+    assert info == {"polygons_triangulated": 0, "faces_skipped": 0}
+    with pytest.raises(MeshError, match="out of range"):
+        read_obj(write_obj(tmp_path / "bad.obj", V[:2], F[:1]))
+
+
+def test_obj_with_bom_and_crlf_reads_like_the_plain_file(tmp_path):
+    ch = make_biped(seed=1)
+    plain = write_obj(tmp_path / "plain.obj", ch.vertices, ch.faces)
+    text = plain.read_text()  # its first line is a vertex, which a BOM would hide
+    dos = tmp_path / "dos.obj"
+    dos.write_bytes(b"\xef\xbb\xbf" + text.replace("\n", "\r\n").encode("utf-8"))
+    Vp, Fp, _ = read_obj(plain)
+    Vd, Fd, _ = read_obj(dos)
+    np.testing.assert_array_equal(Vd, Vp)
+    np.testing.assert_array_equal(Fd, Fp)
+    a, b = load_mesh(plain), load_mesh(dos)
+    np.testing.assert_array_equal(a.vertices, b.vertices)
+    np.testing.assert_array_equal(a.faces, b.faces)
+
+
+@pytest.mark.parametrize("where", ["first", "last"])
+def test_an_unreferenced_far_vertex_does_not_count(where):
+    """A stray vertex at 1e6 (common in exported files) changes nothing but the index map."""
+    ch = make_biped()
+    stray = np.array([[1e6, 0.0, 0.0]])
+    if where == "first":
+        V, F = np.vstack([stray, ch.vertices]), ch.faces + 1
+    else:
+        V, F = np.vstack([ch.vertices, stray]), ch.faces
+    clean, m = mesh_from_arrays(ch.vertices, ch.faces), mesh_from_arrays(V, F)
+    np.testing.assert_array_equal(m.vertices, clean.vertices)
+    np.testing.assert_array_equal(m.faces, clean.faces)
+    assert m.scale == clean.scale
+    np.testing.assert_array_equal(m.offset, clean.offset)
+    assert m.diagnostics["welded_vertices"] == clean.diagnostics["welded_vertices"]
+    assert m.diagnostics["unreferenced_vertices"] == 1
+    k = 0 if where == "first" else len(V) - 1
+    assert m.input_to_mesh[k] == -1
+    # What the rig (and its glTF) writes as the mesh: exactly the input's referenced vertices.
+    np.testing.assert_array_equal(m.input_vertices, np.delete(V, k, axis=0))
+    np.testing.assert_array_equal(m.to_input_order(np.arange(m.n_vertices), fill=-1)[k], -1)
+
+
+def test_a_duplicate_unreferenced_vertex_maps_onto_the_referenced_one():
+    V, F = make_sphere(subdivisions=1)
+    m = mesh_from_arrays(np.vstack([V[3:4], V]), F + 1)  # vertex 0 is an unused copy of vertex 4
+    assert m.input_to_mesh[0] == m.input_to_mesh[4] >= 0 and m.n_vertices == len(V)
+
+
+def test_large_offsets_keep_float64_precision():
+    ch = make_biped()
+    V = ch.vertices + np.array([1e7, -3e7, 2e7])
+    m = mesh_from_arrays(V, ch.faces)
+    # The normalized vertices are the exactly-rounded (V - centre) * scale + 0.5 (no cancellation).
+    for i in range(0, m.n_vertices, 97):
+        for c in range(3):
+            exact = (Fraction(V[i, c]) - Fraction(m.centre[c])) * Fraction(m.scale) + Fraction(1, 2)
+            assert abs(Fraction(m.vertices[i, c]) - exact) <= Fraction(1, 10**15)
+    lo, hi = V.min(0), V.max(0)
+    np.testing.assert_allclose(m.centre, 0.5 * (lo + hi), rtol=1e-15)
+    assert m.scale == pytest.approx(0.9 / (hi - lo).max(), rel=1e-12)
+    np.testing.assert_allclose(m.vertices, mesh_from_arrays(ch.vertices, ch.faces).vertices, atol=2e-9)
+    np.testing.assert_allclose(m.to_input(m.to_normalized(V)), V, rtol=1e-15, atol=0)
+    np.testing.assert_array_equal(m.input_vertices, V)
+
+
+def test_normalize_params_change_the_result(tmp_path):
+    """Each NormalizeParams field reaches mesh_from_arrays, and load_mesh passes the object on."""
+    base = default_options().normalize
+    V, F = make_box(extents=(2.0, 1.0, 0.5))
+    m = mesh_from_arrays(V, F)
+    small = dataclasses.replace(base, longest_side=0.45)
+    half = mesh_from_arrays(V, F, params=small)
+    assert np.ptp(m.vertices, axis=0).max() == pytest.approx(base.longest_side)
+    assert np.ptp(half.vertices, axis=0).max() == pytest.approx(0.45)
+    loaded = load_mesh(write_obj(tmp_path / "box.obj", V, F), params=small)
+    np.testing.assert_allclose(loaded.vertices, half.vertices)
+    # Two copies of the box 1e-6 apart: welded only with a tolerance above 1e-6 / diagonal.
+    V2, F2 = np.concatenate([V, V + 1e-6]), np.concatenate([F, F + len(V)])
+    apart = mesh_from_arrays(V2, F2)
+    welded = mesh_from_arrays(V2, F2, params=dataclasses.replace(base, weld_tolerance=1e-4))
+    assert apart.diagnostics["welded_vertices"] == 0 and apart.n_vertices == 16
+    assert welded.diagnostics["welded_vertices"] == 8 and welded.n_vertices == 8
+    # The overlap diagnostic is skipped above the face limit.
+    Vt, Ft = make_two_spheres(distance=1.3)
+    assert mesh_from_arrays(Vt, Ft).diagnostics["overlapping_components"] == 2
+    skip = dataclasses.replace(base, overlap_check_max_faces=10)
+    assert mesh_from_arrays(Vt, Ft, params=skip).diagnostics["overlapping_components"] is None
 
 
 def test_weld_clean_and_index_map():
@@ -334,8 +434,6 @@ def test_array_errors():
 
 def _write_skinned_glb(path, V, F, nodes, ibm):
     """A minimal GLB: meshes 0 (skinned, skin 0) and 1 share one box; ``ibm`` (J, 4, 4)."""
-    import struct
-
     blobs = [
         V.astype("<f4").tobytes(),
         F.astype("<u4").tobytes(),

@@ -1,12 +1,17 @@
 """Motion files (Pinocchio demo motions, BVH) and retargeting."""
 
+import dataclasses
+import types
+
 import numpy as np
 import pytest
 from conftest import require_shared
 from scipy.spatial.transform import Rotation
 
 from rigjax import deform, motion
+from rigjax.demo import procedural_walk
 from rigjax.errors import MotionError
+from rigjax.params import default_options
 from rigjax.skeleton import load_skeleton
 
 DEMO = ("walk", "crossWalk", "runAround", "jumpAround", "walkAndSkip")
@@ -118,6 +123,9 @@ def test_malformed_demo_file_names_file_and_line(tmp_path):
     with pytest.raises(MotionError, match=r"bad\.txt:2: 'x' is not a number"):
         motion.read_pinocchio_motion(p)
     p.write_text("\n\n")
+    with pytest.raises(MotionError, match="empty file"):
+        motion.read_pinocchio_motion(p)
+    p.write_text("# only a comment\n")
     with pytest.raises(MotionError, match="no motion frames"):
         motion.read_pinocchio_motion(p)
     with pytest.raises(MotionError, match="cannot read"):
@@ -217,6 +225,71 @@ def test_malformed_bvh_names_file_and_line(tmp_path):
         motion.read_bvh(p)
 
 
+_BINARY = bytes(range(256)) * 4  # NUL bytes and invalid UTF-8
+_DEEP = "".join(f"{{ OFFSET 0 0 0 CHANNELS 0 JOINT j{i}\n" for i in range(3000))  # 3000 levels
+
+
+@pytest.mark.parametrize("suffix", [".txt", ".bvh"])
+@pytest.mark.parametrize(
+    "data, message",
+    [
+        (_BINARY, "binary file"),
+        (b"\x89PNG\r\n\x1a\n" + b"\xff" * 40, "binary file"),
+        (b"", "empty file"),
+        (b"  \n\r\n", "empty file"),
+    ],
+)
+def test_binary_and_empty_files_are_motion_errors(tmp_path, suffix, data, message):
+    p = tmp_path / f"m{suffix}"
+    p.write_bytes(data)
+    human = load_skeleton("human")
+    with pytest.raises(MotionError, match=message) as e:
+        motion.load_motion(p, human.scaled_positions, human.names, human.parents)
+    assert str(p) in str(e.value) and "\n" not in str(e.value)
+    assert p.read_bytes() == data
+
+
+def test_demo_file_with_bom_crlf_reads_like_plain(tmp_path):
+    rows = "\n".join(" ".join(f"{0.01 * (i + k):.3f}" for k in range(114)) for i in range(3)) + "\n"
+    plain, dos = tmp_path / "a.txt", tmp_path / "b.txt"
+    plain.write_text(rows)
+    dos.write_bytes(b"\xef\xbb\xbf" + rows.replace("\n", "\r\n").encode())
+    a, b = motion.read_pinocchio_motion(plain), motion.read_pinocchio_motion(dos)
+    np.testing.assert_array_equal(a.rotations, b.rotations)
+    np.testing.assert_array_equal(a.translations, b.translations)
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda t: t[: t.index("  JOINT child")] + "MOTION\nFrames: 1\nFrame Time: 0.04\n0 0 0 0 0 0\n",
+         "unexpected end of file"),  # truncated hierarchy
+        (lambda t: t.replace("OFFSET 0 1 0\n    CHANNELS", "OFFSET 0 nan 0\n    CHANNELS"), "non-finite"),
+        (lambda t: t.replace("0 0 0 90 90 0 0 0 0", "0 0 0 90 inf 0 0 0 0"), "non-finite"),
+        (lambda t: t.replace("OFFSET 0 1 0\n    CHANNELS", "OFFSET 1e300 0 0\n    CHANNELS"), "too large"),
+        (lambda t: t.replace("Frame Time: 0.04", "Frame Time: inf"), "frame rate"),
+        (lambda t: t.replace("Frame Time: 0.04", "Frame Time: 1e-320"), "frame rate"),
+        (lambda t: t.replace("CHANNELS 3 Zrotation", "CHANNELS \u00b3 Zrotation"), "not an integer"),
+        (lambda t: t.replace("Frames: 2", "Frames: " + "9" * 5000), "expected 'Frames"),
+        (lambda t: "HIERARCHY\nROOT r\n" + _DEEP + "MOTION\n", "nested too deeply"),
+    ],
+)
+def test_malformed_bvh_values_are_motion_errors(tmp_path, edit, message):
+    p = tmp_path / "bad.bvh"
+    p.write_text(edit(_tiny("Zrotation Xrotation Yrotation", "90 90 0")))
+    with pytest.raises(MotionError, match=message):
+        motion.read_bvh(p)
+
+
+def test_demo_values_that_overflow_are_motion_errors(tmp_path):
+    p = tmp_path / "big.txt"
+    row = ["0"] * 114
+    row[0:3] = ["1e308"] * 3  # a rotation vector whose length overflows
+    p.write_text(" ".join(row) + "\n")
+    with pytest.raises(MotionError, match="too large"):
+        motion.read_pinocchio_motion(p)
+
+
 def test_bvh_retargeted_onto_its_own_skeleton_reproduces_it(tmp_path):
     src = _random_source(np.random.default_rng(6))
     back = motion.read_bvh(motion.write_bvh(tmp_path / "s.bvh", src))
@@ -279,3 +352,44 @@ def test_reference_pitch_makes_planted_feet_flat(walk):
     raw = planted_pitch(motion.retarget_pinocchio(src, reference_pitch={}))
     assert abs(np.median(flat)) < 10.0
     assert np.median(raw) < -15.0  # without the reference the toes point down
+
+
+def test_motion_params_reach_the_reader_and_the_retargeting(walk):
+    src, m = walk
+    base = default_options().motion
+    # The default axes: a rotation by pinocchio_angle about pinocchio_axis (scipy, independently).
+    axis = np.asarray(base.pinocchio_axis) / np.linalg.norm(base.pinocchio_axis)
+    expect = Rotation.from_rotvec(axis * base.pinocchio_angle).as_matrix()
+    np.testing.assert_allclose(src.axes, expect, atol=1e-12)
+    raw = dataclasses.replace(base, pinocchio_fps=60.0, pinocchio_unit=1.0, pinocchio_angle=0.0)
+    other = motion.read_pinocchio_motion(_demo("walk"), raw)
+    assert other.fps == 60.0 and other.unit == 1.0
+    np.testing.assert_allclose(other.axes, np.eye(3), atol=1e-15)
+    np.testing.assert_array_equal(other.rotations, src.rotations)
+    # A zero foot pitch is the retargeting without a reference pitch.
+    flat = dataclasses.replace(base, pinocchio_foot_pitch_deg=0.0)
+    no_pitch = motion.retarget_pinocchio(src, params=flat)
+    unpitched = motion.retarget_pinocchio(src, reference_pitch={})
+    np.testing.assert_allclose(no_pitch.rotations, unpitched.rotations)
+    assert np.abs(no_pitch.rotations - m.rotations).max() > 1e-3
+    # load_motion hands the object to both.
+    assert motion.load_motion(_demo("walk"), params=raw).fps == 60.0
+
+
+def test_procedural_walk_follows_demo_params():
+    human = load_skeleton("human")
+    rig = types.SimpleNamespace(names=human.names, skeleton=human, joints=human.scaled_positions)
+    base = default_options().demo
+    w = procedural_walk(rig)
+    assert w.n_frames == base.walk_frames and w.fps == base.walk_fps
+    still = dataclasses.replace(
+        base, walk_frames=6, walk_fps=10.0, walk_swing_deg=0.0, walk_knee_deg=0.0, walk_arm_deg=0.0
+    )
+    s = procedural_walk(rig, params=still)
+    assert s.n_frames == 6 and s.fps == 10.0
+    np.testing.assert_allclose(s.rotations, np.broadcast_to(np.eye(3), s.rotations.shape), atol=1e-12)
+    # The thigh swings by walk_swing_deg at a quarter period.
+    swing = dataclasses.replace(still, walk_frames=8, walk_swing_deg=30.0)
+    r = procedural_walk(rig, params=swing).rotations[2, human.index("lthigh")]
+    assert np.degrees(np.arccos((np.trace(r) - 1) / 2)) == pytest.approx(30.0)
+    assert procedural_walk(rig, n_frames=4, params=swing).n_frames == 4

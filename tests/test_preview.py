@@ -1,9 +1,14 @@
 """Off-screen previews: GIF/PNG output with the right frames and visible content."""
 
+import dataclasses
+
 import numpy as np
 from PIL import Image, ImageSequence
+from scipy.spatial.transform import Rotation
 
 from rigjax import deform, preview
+from rigjax.motion import Motion
+from rigjax.params import default_options
 
 
 def _tube(n_rings=21, n_around=16, radius=0.15, length=2.0):
@@ -71,3 +76,35 @@ def test_face_subsampling_and_a_static_mesh():
     v, f = _tube()
     frames = preview.render_frames(v, f, max_faces=50, size=(80, 80))
     assert len(frames) == 1 and np.any(frames[0] < 200)
+
+
+def test_preview_params_set_the_defaults():
+    """size, view and max_faces default to the PreviewParams given; keywords win over them."""
+    v, f = _tube()
+    base = default_options().preview
+    small = dataclasses.replace(base, size=(64, 48))
+    assert preview.render_frames(v, f, params=small)[0].shape == (48, 64, 3)
+    assert preview.render_frames(v, f, size=(40, 40), params=small)[0].shape == (40, 40, 3)
+    assert preview.render_frames(v, f)[0].shape == (base.size[1], base.size[0], 3)
+    # Another camera gives another picture; fewer faces draw less.
+    side = dataclasses.replace(small, view=(0.0, 0.0))
+    a, b = preview.render_frames(v, f, params=small)[0], preview.render_frames(v, f, params=side)[0]
+    assert np.abs(a.astype(int) - b).sum() > 0
+    few = dataclasses.replace(small, max_faces=20)
+    ink = [np.any(preview.render_frames(v, f, params=p)[0] < 200, axis=-1).sum() for p in (small, few)]
+    assert ink[1] < ink[0]
+    assert preview.weights_image(v, f, np.ones((len(v), 1)), params=small).shape == (48, 64, 3)
+
+
+def test_render_motion_poses_every_step():
+    v, f = _tube()
+    s = np.clip(v[:, 1] - 0.5, 0.0, 1.0)
+    w = np.stack([1 - s, s], 1)
+    T = 6
+    rot = np.tile(np.eye(3), (T, 3, 1, 1))
+    rot[:, 1] = Rotation.from_rotvec(np.linspace(0, 1.2, T)[:, None] * [0.0, 0.0, 1.0]).as_matrix()
+    mo = Motion(("a", "b", "c"), PARENTS, REST, rot, np.zeros((T, 3)), 30.0)
+    frames, fps = preview.render_motion(v, f, w, mo, step=2, params=dataclasses.replace(
+        default_options().preview, size=(64, 64)))
+    assert len(frames) == 3 and fps == 15.0 and frames[0].shape == (64, 64, 3)
+    assert np.abs(frames[0].astype(int) - frames[2]).sum() > 0

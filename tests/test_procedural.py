@@ -1,6 +1,8 @@
 """Procedural characters: one watertight manifold, ground-truth joints inside, symmetric, Pinocchio's axes."""
 
+import dataclasses
 import math
+import types
 
 import igl
 import numpy as np
@@ -10,7 +12,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from rigjax import load_skeleton
-from rigjax._config import stage_params
+from rigjax.params import default_options
 from rigjax.procedural import (
     make_biped,
     make_box,
@@ -156,8 +158,8 @@ def test_deterministic_and_seeded_variation():
     np.testing.assert_array_equal(a.joints, b.joints)
     c = make_biped(seed=4)
     assert np.abs(c.joints - a.joints).max() > 1e-3
-    default = stage_params("procedural")["biped"]
-    variation = stage_params("procedural")["variation"]
+    default = default_options().procedural.biped
+    variation = default_options().procedural.variation
     ratios = np.array([a.params[k] / default[k] for k in default if k.endswith(("_length", "_radius"))])
     assert (np.abs(ratios - 1) <= variation + 1e-12).all() and np.abs(ratios - 1).max() > 0.01
     # The joints follow the varied proportions.
@@ -190,6 +192,23 @@ def test_resolution_gives_a_few_thousand_vertices(biped):
     coarse = make_biped(segments=12)
     assert len(coarse.vertices) < len(biped.vertices) / 2
     assert_closed_manifold(coarse.vertices, coarse.faces)
+
+
+def test_procedural_params_change_the_character(biped, quadruped):
+    """The proportions, the variation and the resolution all come from ProceduralParams."""
+    base = default_options().procedural
+    legs = dict(base.biped, shin_length=0.6)
+    tall = make_biped(params=dataclasses.replace(base, biped=types.MappingProxyType(legs)))
+    assert tall.joint("hips")[1] == pytest.approx(biped.joint("hips")[1] + 0.6 - base.biped["shin_length"])
+    coarse = make_quadruped(params=dataclasses.replace(base, segments=12))
+    assert coarse.params["segments"] == 12 and len(coarse.vertices) < len(quadruped.vertices) / 2
+    # With a seed, the variation of the params object scales the spread (none at 0).
+    still = make_biped(seed=3, params=dataclasses.replace(base, variation=0.0))
+    np.testing.assert_allclose(still.joints, biped.joints)
+    assert np.abs(make_biped(seed=3).joints - biped.joints).max() > 1e-3
+    # The mesh's normalization follows its own params object.
+    small = biped.to_mesh(dataclasses.replace(default_options().normalize, longest_side=0.5))
+    assert np.ptp(small.vertices, axis=0).max() == pytest.approx(0.5)
 
 
 def test_to_mesh_needs_no_repair(biped):

@@ -1,3 +1,4 @@
+import dataclasses
 import re
 
 import numpy as np
@@ -5,6 +6,7 @@ import pytest
 from conftest import require_shared
 
 from rigjax import SkeletonError, load_skeleton, reduce_skeleton
+from rigjax.params import SkeletonParams, default_options
 from rigjax.skeleton import BUILTIN_SKELETONS, skeleton_from_dict
 
 _NAMES = {"human": "Human", "quadruped": "Quad", "horse": "Horse", "centaur": "Centaur"}
@@ -95,6 +97,8 @@ def test_user_template_sets_every_attribute():
         (lambda d: d.update(symmetric=[["a", "c"]]), "no joint named 'c'"),
         (lambda d: d["joints"][1].update(position=[float("nan"), 0, 0]), "not finite"),
         (lambda d: d.update(feet=["zz"]), "'zz'"),
+        (lambda d: d.update(joints=d["joints"][:1]), "a template needs at least 2 joints"),
+        (lambda d: [j.update(position=[0.5, 0, 0]) for j in d["joints"]], "all joints are at one position"),
     ],
 )
 def test_validation_errors(mutate, message):
@@ -103,6 +107,36 @@ def test_validation_errors(mutate, message):
     with pytest.raises(SkeletonError, match=re.escape(message)) as e:
         skeleton_from_dict(d, "mine.toml")
     assert "mine.toml" in str(e.value)
+
+
+def test_skeleton_params_scale_templates_without_one(tmp_path):
+    """``default_scale`` applies to a template with no ``scale`` (the built-ins), not to one with."""
+    d = _base()
+    del d["scale"]
+    assert skeleton_from_dict(d).scale == default_options().skeleton.default_scale
+    assert skeleton_from_dict(d, params=SkeletonParams(default_scale=0.2)).scale == 0.2
+    assert skeleton_from_dict(_base(), params=SkeletonParams(default_scale=0.2)).scale == 0.5
+    human = load_skeleton("human")
+    small = load_skeleton("human", params=SkeletonParams(default_scale=0.7))
+    assert human.scale == default_options().skeleton.default_scale and small.scale == 0.7
+    np.testing.assert_allclose(small.scaled_positions, human.positions * 0.7)
+    path = tmp_path / "mine.toml"
+    path.write_text(
+        'joints = [{name = "r", position = [0, 0, 0]}, {name = "c", position = [0, 1, 0], parent = "r"}]\n'
+    )
+    assert load_skeleton(path, params=SkeletonParams(default_scale=0.25)).scale == 0.25
+
+
+def test_one_joint_template_file_is_a_skeleton_error(tmp_path):
+    path = tmp_path / "lonely.toml"
+    path.write_text('name = "lonely"\n[[joints]]\nname = "root"\nposition = [0.0, 0.0, 0.0]\n')
+    with pytest.raises(SkeletonError, match=r"lonely\.toml: a template needs at least 2 joints") as e:
+        load_skeleton(path)
+    assert "\n" not in str(e.value)
+    human = load_skeleton("human")
+    one = dataclasses.replace(human, names=human.names[:1], parents=(-1,), positions=human.positions[:1])
+    with pytest.raises(SkeletonError, match="at least 2 joints"):
+        load_skeleton(one)
 
 
 def test_unknown_builtin_and_missing_file(tmp_path):

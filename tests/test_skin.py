@@ -1,22 +1,34 @@
 """Bone heat: against the original's attachment.out, analytic cases, fallbacks, the walk, the matrix."""
 
+import dataclasses
+
+import igl
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.sparse as sp
+import trimesh
 from conftest import require_shared
 
 from rigjax.errors import SkinningError
+from rigjax.field import SignedDistance, build_distance_field
+from rigjax.geometry import point_segment_distances
+from rigjax.io.pinocchio import read_attachment_out, read_skeleton_out, round_weight
+from rigjax.mesh import load_mesh, mesh_from_arrays
+from rigjax.params import default_options
 from rigjax.skin import (
-    IglSignedDistance,
     bone_heat,
     bone_heat_arrays,
+    bone_heat_jax,
     bone_segments,
     cotangent_weights,
+    heat_mask,
     heat_system,
     line_of_sight,
-    segment_distances,
-    skin_params,
 )
+
+SKIN = default_options().skin
 
 FAST = ["test", "cheb", "Model1", "Model5"]
 SLOW = ["Model2", "Model3", "Model4", "Model6", "Model7", "Model8"]
@@ -34,9 +46,6 @@ def _check_valid(W, n, B):
 
 
 def _against_reference(name):
-    from rigjax.io.pinocchio import read_attachment_out, read_skeleton_out
-    from rigjax.mesh import load_mesh
-
     ref = require_shared("reference", "pinocchio")
     mesh = load_mesh(_mesh_path(name))
     joints, parents = read_skeleton_out(ref / f"{name}_skeleton.out")
@@ -47,7 +56,7 @@ def _against_reference(name):
     # ... and the order lines up: the reference's dominant bone is mostly the nearest bone, which a
     # permutation of the vertices would destroy (independent of our solver).
     heads, tails = bone_segments(jn, parents)
-    d, _ = segment_distances(mesh.vertices, heads, tails)
+    d = point_segment_distances(mesh.vertices, heads, tails)
     assert (W_ref.argmax(1) == d.argmin(1)).mean() > 0.7
     W, report = bone_heat(mesh, jn, parents)
     _check_valid(W, mesh.n_vertices, len(joints) - 1)
@@ -75,8 +84,6 @@ def test_matches_pinocchio_attachment_slow(name):
 
 def _capsule(center=(0.5, 0.5, 0.5), half=0.3, radius=0.06, n_theta=24, n_cyl=40, n_cap=8):
     """Closed capsule along x (cylinder x in center +- half), rings every ~0.015, none at the centre."""
-    import trimesh
-
     a_left = np.linspace(np.pi, np.pi / 2, n_cap + 1)[1:]
     a_right = np.linspace(np.pi / 2, 0, n_cap + 1)[1:-1]
     xs = np.concatenate(
@@ -152,7 +159,7 @@ def test_heat_weight_changes_the_blend():
     V, F = _capsule()
     J, P = _two_bones()
     W1, _ = bone_heat_arrays(V, F, J, P)
-    W3, _ = bone_heat_arrays(V, F, J, P, params={"heat_weight": 3.0})
+    W3, _ = bone_heat_arrays(V, F, J, P, params=dataclasses.replace(SKIN, heat_weight=3.0))
     x = V[:, 0] - 0.5
     band = (np.abs(x) > 0.02) & (np.abs(x) < 0.1)
     # More heat, sharper transition: the dominant bone's weight grows near the joint.
@@ -162,8 +169,6 @@ def test_heat_weight_changes_the_blend():
 
 def test_disconnected_pieces_never_nan_and_sum_to_one():
     """A capsule, a separate closed sphere far from the bones and a floating triangle outside."""
-    import trimesh
-
     V0, F0 = _capsule()
     s = trimesh.creation.icosphere(2, radius=0.05)
     V1 = np.asarray(s.vertices) + [0.5, 0.8, 0.5]  # beside the capsule, not touching it
@@ -189,10 +194,11 @@ def test_disconnected_pieces_never_nan_and_sum_to_one():
 def test_zero_rows_fall_back_to_nearest_bone():
     V, F = _capsule()
     J, P = _two_bones()
-    W, rep = bone_heat_arrays(V, F, J, P, params={"min_weight": 2.0})  # drops every weight
+    drop_all = dataclasses.replace(SKIN, min_weight=2.0)  # drops every weight
+    W, rep = bone_heat_arrays(V, F, J, P, params=drop_all)
     _check_valid(W, len(V), 2)
     assert rep["zero_rows"] == len(V)
-    d, _ = segment_distances(V, *bone_segments(J, P))
+    d = point_segment_distances(V, *bone_segments(J, P))
     np.testing.assert_array_equal(W.argmax(1), d.argmin(1))
 
 
@@ -208,7 +214,7 @@ def test_bad_inputs_raise_skinning_error():
     with pytest.raises(SkinningError):
         bone_heat_arrays(V * np.nan, F, J, P)
     with pytest.raises(SkinningError, match="sign_type"):
-        bone_heat_arrays(V, F, J, P, params={"sign_type": "parity"})
+        bone_heat_arrays(V, F, J, P, params=dataclasses.replace(SKIN, sign_type="parity"))
 
 
 # --- pieces -------------------------------------------------------------------------------------
@@ -295,14 +301,14 @@ def test_lipschitz_skip_equals_the_full_walk():
     assert calls_full <= 10  # blocks of 1, 2, 4, ... samples
 
 
-def test_igl_signed_distance_sign_types_agree():
+def test_signed_distance_sign_types_agree():
     V, F = _capsule()
     rng = np.random.default_rng(2)
     P = rng.uniform(0.1, 0.9, (500, 3)) * [1, 0.3, 0.3] + [0, 0.35, 0.35]
     # Exact distance to the capsule's axis segment minus the radius (polygonal error ~ 1e-3).
-    d, _ = segment_distances(P, np.array([[0.2, 0.5, 0.5]]), np.array([[0.8, 0.5, 0.5]]))
+    d = point_segment_distances(P, np.array([[0.2, 0.5, 0.5]]), np.array([[0.8, 0.5, 0.5]]))
     exact = d[:, 0] - 0.06
-    vals = {t: IglSignedDistance(V, F, t).value(P) for t in IglSignedDistance.SIGN_TYPES}
+    vals = {t: SignedDistance(V, F, t).value(P) for t in SignedDistance.SIGN_TYPES}
     for t, v in vals.items():
         assert np.abs(v - exact).max() < 2e-3, t
     np.testing.assert_allclose(vals["fast_winding_number"], vals["winding_number"], atol=1e-12)
@@ -315,7 +321,7 @@ def test_user_field_gives_the_same_weights():
 
     class Wrapped:
         def __init__(self):
-            self.inner, self.n = IglSignedDistance(V, F), 0
+            self.inner, self.n = SignedDistance(V, F), 0
 
         def value(self, X):
             self.n += len(X)
@@ -328,17 +334,11 @@ def test_user_field_gives_the_same_weights():
     np.testing.assert_allclose(W_user, W_def, atol=1e-12)
 
 
-def test_project_distance_field_if_available():
-    field_mod = pytest.importorskip("rigjax.field")
-    from rigjax.mesh import mesh_from_arrays
-
+def test_project_distance_field_gives_nearly_the_same_weights():
     V, F = _capsule()
     mesh = mesh_from_arrays(V, F)
     J = mesh.to_normalized(_two_bones()[0])
-    try:
-        df = field_mod.build_distance_field(mesh, 0.003, 8)
-    except Exception as e:  # another helper's module may still be in progress
-        pytest.skip(f"build_distance_field not usable yet ({type(e).__name__})")
+    df = build_distance_field(mesh, 0.003, 8)
     W, _ = bone_heat(mesh, J, [-1, 0, 1], field=df)
     W0, _ = bone_heat(mesh, J, [-1, 0, 1])
     _check_valid(W, mesh.n_vertices, 2)
@@ -346,8 +346,6 @@ def test_project_distance_field_if_available():
 
 
 def test_cotangent_weights_are_twice_libigl_without_regularisation():
-    import igl
-
     V, F = _capsule()
     L = igl.cotmatrix(V, F)  # negative semidefinite: diagonal < 0
     off = L - sp.diags(L.diagonal())  # +(cot a + cot b) / 2
@@ -369,36 +367,47 @@ def test_heat_system_structure():
     np.testing.assert_allclose(A @ np.ones(len(V)), HS, atol=1e-9)
 
 
-def test_params_flat_and_nested():
-    assert skin_params()["visibility_tolerance"] == 0.002
-    assert skin_params({"cone_dot": 0.1})["cone_dot"] == 0.1
-    assert skin_params({"skin": {"cone_dot": 0.2}})["cone_dot"] == 0.2
+def test_skin_params_reach_every_entry_point():
+    """A changed SkinParams changes the mask and the weights of bone_heat, heat_mask and
+    bone_heat_jax alike (and the default object is what ``params=None`` means)."""
+    V, F = _capsule()
+    mesh = mesh_from_arrays(V, F)
+    J = mesh.to_normalized(_two_bones()[0])
+    P = [-1, 0, 1]
+    W0, rep0 = bone_heat(mesh, J, P)
+    Wd, _ = bone_heat(mesh, J, P, params=SKIN)
+    np.testing.assert_array_equal(W0, Wd)
+    # A cone no offset can enter (dot > 1) rejects every walk: no vertex sees a bone, and the whole
+    # capsule falls back to its nearest bones.
+    blind = dataclasses.replace(SKIN, cone_dot=1.0)
+    _, rep = heat_mask(mesh.vertices, mesh.faces, J, P, params=blind)
+    assert rep0["walks"] > 0 and rep0["fallback_components"] == 0
+    assert rep["walks"] == 0 and rep["no_visible_bone"] == mesh.n_vertices and rep["fallback_components"] == 1
+    hot0, _ = heat_mask(mesh.vertices, mesh.faces, J, P)
+    hotter = dataclasses.replace(SKIN, heat_weight=5.0)
+    W5, _ = bone_heat(mesh, J, P, params=hotter)
+    assert np.abs(W5 - W0).max() > 1e-3
+    W5_jax = bone_heat_jax(mesh.vertices, mesh.faces, J, P, hot0, params=hotter)
+    np.testing.assert_allclose(np.asarray(W5_jax), W5, atol=1e-10)
 
 
 def test_skipping_changes_nothing_on_a_real_mesh():
-    from rigjax.io.pinocchio import read_skeleton_out
-    from rigjax.mesh import load_mesh
-
     mesh = load_mesh(_mesh_path("test"))
     joints, parents = read_skeleton_out(require_shared("reference", "pinocchio", "test_skeleton.out"))
     jn = mesh.to_normalized(joints)
     W_skip, rep_skip = bone_heat(mesh, jn, parents)
-    W_full, rep_full = bone_heat(mesh, jn, parents, params={"lipschitz_skip": False})
+    W_full, rep_full = bone_heat(mesh, jn, parents, params=dataclasses.replace(SKIN, lipschitz_skip=False))
     assert rep_skip["field_evaluations"] < 0.5 * rep_full["field_evaluations"]
     np.testing.assert_array_equal(W_skip, W_full)
 
 
 def _against_reference_octree(name, max_l1):
     """With the project's octree distance field (as the original uses its own), nearly exact."""
-    field_mod = pytest.importorskip("rigjax.field")
-    from rigjax.io.pinocchio import read_attachment_out, read_skeleton_out, round_weight
-    from rigjax.mesh import load_mesh
-
     ref = require_shared("reference", "pinocchio")
     mesh = load_mesh(_mesh_path(name))
     joints, parents = read_skeleton_out(ref / f"{name}_skeleton.out")
     W_ref = read_attachment_out(ref / f"{name}_attachment.out")
-    W, rep = bone_heat(mesh, mesh.to_normalized(joints), parents, field=field_mod.build_distance_field(mesh))
+    W, rep = bone_heat(mesh, mesh.to_normalized(joints), parents, field=build_distance_field(mesh))
     _check_valid(W, mesh.n_vertices, len(joints) - 1)
     l1 = np.abs(W - W_ref).sum(axis=1)
     print(f"{name} (octree): mean L1 {l1.mean():.5f}, max {l1.max():.4f}")
@@ -419,11 +428,6 @@ def test_matches_pinocchio_attachment_with_octree_field_slow(name):
 
 
 def test_bone_heat_jax_matches_and_its_gradient_is_right():
-    import jax
-    import jax.numpy as jnp
-
-    from rigjax.skin import bone_heat_jax, heat_mask
-
     V, F = _capsule()
     J = np.array([[0.2, 0.5, 0.5], [0.5, 0.51, 0.49], [0.8, 0.5, 0.52]])
     P = [-1, 0, 1]

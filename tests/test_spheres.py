@@ -1,5 +1,6 @@
 """Medial samples, sphere packing and the sphere graph: brute force, exact shapes, the original's output."""
 
+import dataclasses
 import functools
 import re
 
@@ -10,9 +11,9 @@ from conftest import require_shared
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from rigjax._config import stage_params
 from rigjax.graph import Spheres
 from rigjax.mesh import load_mesh, mesh_from_arrays
+from rigjax.params import default_options
 from rigjax.spheres import (
     Discretization,
     _face_grid,
@@ -23,7 +24,7 @@ from rigjax.spheres import (
     pack_spheres,
 )
 
-TOL = stage_params("field")["tolerance"]
+TOL = default_options().field.tolerance
 DEFAULT_REFERENCE = ["test", "cheb", "Model1", "Model8"]
 SLOW_REFERENCE = ["Model2", "Model3", "Model4", "Model5", "Model6", "Model7"]
 
@@ -70,19 +71,19 @@ def _components(n, edges):
 
 def _naive_medial(field, tol):
     """The definition, point by point in the field's own terms: every offset located separately."""
-    mp = stage_params("medial")
+    mp = default_options().medial
     lo, size, _, _ = field._np()
     leaf = field.leaf_nodes()
     c = lo[leaf] + 0.5 * size[leaf, None]
-    leaf = leaf[_min_dot(field, c, size[leaf] * np.sqrt(3) / 2) <= mp["min_dot"]]
+    leaf = leaf[_min_dot(field, c, size[leaf] * np.sqrt(3) / 2) <= mp.min_dot]
     pts = []
     for n in leaf:
         k = int(np.floor(size[n] / tol + 1e-9)) + 1
         pts.append(lo[n] + _face_grid(k) * tol)
     P = np.unique(np.concatenate(pts), axis=0)
     d = -field.value(P)
-    P, d = P[d > mp["min_depth_factor"] * tol], d[d > mp["min_depth_factor"] * tol]
-    keep = _min_dot(field, P, tol * mp["offset_factor"]) <= mp["min_dot"]
+    P, d = P[d > mp.min_depth_factor * tol], d[d > mp.min_depth_factor * tol]
+    keep = _min_dot(field, P, tol * mp.offset_factor) <= mp.min_dot
     return P[keep], d[keep]
 
 
@@ -132,10 +133,10 @@ def test_pack_spheres_brute_force():
 
 
 def _naive_graph_edges(spheres, field):
-    sp = stage_params("spheres")
+    sp = default_options().spheres
     C, r = spheres.centres, spheres.radii
     n = len(r)
-    t = np.linspace(0, 1, sp["graph_samples"])
+    t = np.linspace(0, 1, sp.graph_samples)
     edges = set()
     for i in range(n):
         for j in range(i + 1, n):
@@ -147,7 +148,7 @@ def _naive_graph_edges(spheres, field):
             if any(np.sum((C[k] - m) ** 2) < (L / 2) ** 2 for k in range(n) if k not in (i, j)):
                 continue
             X = C[i] + t[:, None] * (C[j] - C[i])
-            if np.all(field.value(X) <= -sp["graph_depth_fraction"] * min(r[i], r[j])):
+            if np.all(field.value(X) <= -sp.graph_depth_fraction * min(r[i], r[j])):
                 edges.add((i, j))
     return edges
 
@@ -247,10 +248,17 @@ def test_discretization_record_and_params():
     assert all(v >= 0 for v in disc.timings.values())
     assert disc.counts["spheres"] == len(disc.spheres) and disc.counts["medial"] == len(disc.medial)
     assert disc.counts["octree_nodes"] == disc.field.stats["nodes"]
-    # Overrides reach the stages: a stricter depth factor removes the shallow samples.
+    # Each parameter object reaches its stage: a stricter depth factor removes the shallow samples,
+    # a smaller sphere cap packs fewer spheres, a coarser field tolerance builds a smaller octree.
+    opts = default_options()
     factor = (disc.medial.radii.max() + disc.medial.radii.min()) / 2 / TOL
-    deep = discretize(_shape("capsule"), {"medial": {"min_depth_factor": factor}})
+    deep = discretize(_shape("capsule"), medial=dataclasses.replace(opts.medial, min_depth_factor=factor))
     assert 0 < len(deep.medial) < len(disc.medial) and deep.medial.radii.min() > factor * TOL
+    assert len(disc.spheres) > 2
+    few = discretize(_shape("capsule"), spheres=dataclasses.replace(opts.spheres, max_spheres=1))
+    assert len(few.spheres) == 2 and few.counts["medial"] == disc.counts["medial"]
+    coarse = discretize(_shape("capsule"), field=dataclasses.replace(opts.field, tolerance=0.02))
+    assert coarse.counts["octree_nodes"] < disc.counts["octree_nodes"]
 
 
 # ---- the original's output ---------------------------------------------------------------------------

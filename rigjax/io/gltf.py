@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import pygltflib as gl
 
-from .._config import stage_params
 from ..errors import RigError
+from ..params import GltfParams, default_options
 
 __all__ = ["GltfError", "joint_weights", "limit_influences", "write_rig_glb"]
 
@@ -130,6 +130,7 @@ def write_rig_glb(
     *,
     normals: bool = True,
     max_influences: int | None = None,
+    params: GltfParams | None = None,
 ) -> Path:
     """Write a skinned glTF 2.0 binary.
 
@@ -144,12 +145,14 @@ def write_rig_glb(
         quaternions xyzw, root_translation (T, 3))``; ``root_translation`` is the root's
         displacement from its rest position.
     normals : also write vertex normals.
-    max_influences : joints per vertex (default ``[gltf] max_influences``, at most 4).
+    max_influences : joints per vertex, at most 4; overrides ``params.max_influences``.
+    params : GltfParams, default ``default_options().gltf``.
 
     Returns the path. Raises :class:`GltfError` on inconsistent shapes.
     """
     path = Path(path)
-    k = int(max_influences or stage_params("gltf").get("max_influences", 4))
+    params = default_options().gltf if params is None else params
+    k = int(params.max_influences if max_influences is None else max_influences)
     if not 1 <= k <= 4:
         raise GltfError(f"max_influences must be 1..4 (one JOINTS_0 set), got {k}")
     v = np.asarray(vertices, dtype=np.float64)

@@ -1,10 +1,11 @@
 """Pinocchio's demo output formats, ``skeleton.out`` and ``attachment.out`` (read and write).
 
 ``skeleton.out``: one line per joint, ``idx x y z prev`` (``prev`` is -1 for the root), the
-coordinates in the input mesh's frame, printed with 6 significant digits like C++'s default
-``ostream``. ``attachment.out``: one line per vertex (post-load vertex order), one weight per
-bone (bone b = joint b+1 to its parent), each rounded as ``floor(0.5 + w * 1e4) / 1e4`` and
-followed by a space.
+coordinates in the input mesh's frame, printed like C++'s default ``ostream`` (``%g``, 6
+significant digits) where that reads back as the same double, else with the fewest digits that do
+(so a joint at 1e7 keeps its digits; a file the original wrote is rewritten byte for byte).
+``attachment.out``: one line per vertex (post-load vertex order), one weight per bone (bone b =
+joint b+1 to its parent), each rounded as ``floor(0.5 + w * 1e4) / 1e4`` and followed by a space.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 from ..errors import SkinningError
 
 __all__ = [
+    "format_exact",
     "format_number",
     "read_attachment_out",
     "read_skeleton_out",
@@ -29,6 +31,16 @@ __all__ = [
 def format_number(x: float) -> str:
     """``x`` as C++'s default ``ostream << double`` prints it (``%g``, 6 significant digits)."""
     return f"{float(x):g}"
+
+
+def format_exact(x: float) -> str:
+    """``x`` in ``%g`` style with 6 significant digits or more: the fewest that read back as ``x``."""
+    x = float(x)
+    for digits in range(6, 18):
+        s = f"{x:.{digits}g}"
+        if float(s) == x:
+            return s
+    return repr(x)  # not reached for finite doubles (17 digits always round-trip)
 
 
 def round_weight(w: np.ndarray) -> np.ndarray:
@@ -53,7 +65,7 @@ def write_skeleton_out(path: str | Path, joints: np.ndarray, parents) -> Path:
     if not np.all(np.isfinite(J)):
         raise SkinningError(f"{path}: joint positions are not finite")
     lines = [
-        f"{i} {format_number(x)} {format_number(y)} {format_number(z)} {int(p)}\n"
+        f"{i} {format_exact(x)} {format_exact(y)} {format_exact(z)} {int(p)}\n"
         for i, ((x, y, z), p) in enumerate(zip(J, P))
     ]
     path.write_text("".join(lines))
@@ -116,9 +128,10 @@ def write_attachment_out(path: str | Path, weights: np.ndarray) -> Path:
     if W.ndim != 2 or not np.all(np.isfinite(W)):
         raise SkinningError(f"{path}: weights must be a finite (V, B) array, got shape {W.shape}")
     R = round_weight(W)
-    # '%g' formatting of each distinct rounded value once (there are at most ~1e4 of them).
+    # Each distinct rounded value formatted once (at most ~1e4 of them); k / 1e4 needs at most 5
+    # digits, so this is the original's '%g' text.
     uniq, inv = np.unique(R, return_inverse=True)
-    strs = np.array([format_number(u) + " " for u in uniq], dtype=object)[inv.reshape(R.shape)]
+    strs = np.array([format_exact(u) + " " for u in uniq], dtype=object)[inv.reshape(R.shape)]
     path.write_text("".join("".join(row) + "\n" for row in strs))
     return path
 
