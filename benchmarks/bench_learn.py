@@ -7,7 +7,7 @@ distance to the good spheres (normalized units, the mesh's longest side 0.9), pe
 Refinement weights: RMSE and mean joint distance to the ground truth after refinement, paper vs
 learned. Dev data only; the test split is for ``rigjax eval --split test --config FILE``.
 
-    /work/venv/bin/python benchmarks/bench_learn.py [--discrete FILE] [--refine FILE]
+    .venv/bin/python benchmarks/bench_learn.py [--discrete FILE] [--refine FILE]
         [--skip-refine] [--skip-discrete] [--out DIR]
 
 Without ``--discrete`` / ``--refine`` the weights are learned first with ``configs/learn/*.toml``
@@ -24,7 +24,10 @@ from pathlib import Path
 import numpy as np
 
 from rigjax import learn
-from rigjax._config import CONFIG_DIR, penalty_weights, splits
+from rigjax._config import packaged, splits
+from rigjax.params import default_options, load_options
+
+PAPER = default_options().weights
 
 SHARED = Path(__file__).resolve().parent.parent.parent / "shared"
 RIGGED = ["cesium_man", "fox", "quaternius_wolf", "male_base_mesh"]
@@ -56,14 +59,14 @@ def _table(label: str, groups: dict[str, list], weights: dict[str, np.ndarray], 
         print(f"{src:22s} {len(exs):3d}" + "".join(f" {c:>24s}" for c in cells))
     cells = []
     for k in weights:
-        s = learn._summary(total[k])
+        s = learn.summarize(total[k])
         cells.append(f"{s['correct']:7.1%} {s['mean_dist']:7.4f} {s['failed']:3d}")
     print(f"{'all dev':22s} {len(total[next(iter(weights))]):3d}" + "".join(f" {c:>24s}" for c in cells))
 
 
 def discrete(args, have_shared: bool):
-    cfg = learn.load_config(CONFIG_DIR / "learn" / "discrete.toml")
-    paper = learn.paper_weights()["discrete"]
+    cfg = learn.load_config(packaged("learn", "discrete.toml"))
+    paper = np.asarray(PAPER.discrete)
     uniform = np.full(9, float(cfg["learn"].get("uniform", np.mean(paper))))
     data = dict(cfg["data"])
     if not have_shared:
@@ -71,24 +74,25 @@ def discrete(args, have_shared: bool):
         print("note: ../shared absent: procedural examples only")
     t0 = time.perf_counter()
     if args.discrete:
-        w = np.asarray(penalty_weights(args.discrete)["discrete"])
+        w = np.asarray(load_options(args.discrete).weights.discrete)
         print(f"learned discrete weights from {args.discrete}")
-        train = learn.build_examples(data)
+        train = learn.build_examples(data, shared=SHARED)
     else:
-        train = learn.build_examples(data)
-        res = learn.learn_discrete(train, cfg)
+        train = learn.build_examples(data, shared=SHARED)
+        w0 = learn.initial_weights(cfg, "discrete")
+        res = learn.learn_discrete(train, learn.discrete_settings(cfg), weights0=w0)
         w = res.weights
         n, sel = len(res.examples), res.extra["selected"]
         print(f"learned in {res.seconds:.1f} s on {n} dev examples (iteration {sel} selected)")
         print(learn.format_curve(res))
         if args.out:
             Path(args.out).mkdir(parents=True, exist_ok=True)
-            text = learn.weights_toml(w, learn.paper_weights()["refine"], "bench_learn.py: learned discrete")
+            text = learn.weights_toml(w, np.asarray(PAPER.refine), "bench_learn.py: learned discrete")
             (Path(args.out) / "learned_discrete.toml").write_text(text)
     print("weights   " + " ".join(f"{n:>10s}" for n in learn.DISCRETE_NAMES))
     for k, v in (("uniform", uniform), ("paper", paper), ("learned", w)):
         print(f"{k:9s} " + " ".join(f"{x:10.4f}" for x in v))
-    hold = learn.build_examples(learn._merge(data, cfg["eval"]["data"]))
+    hold = learn.build_examples({**data, **cfg["eval"]["data"]}, shared=SHARED)
     groups = {
         "reference (train)": [e for e in train if e.source == "reference"],
         "procedural (train)": [e for e in train if e.source == "procedural"],
@@ -96,34 +100,38 @@ def discrete(args, have_shared: bool):
     }
     if have_shared:
         rigged = [r for r in RIGGED if r in splits()["dev"]["rigged"]]
-        groups["rigged dev (unused)"] = learn.build_examples({"sources": ["rigged"], "rigged": rigged})
+        rigged_data = {"sources": ["rigged"], "rigged": rigged}
+        groups["rigged dev (unused)"] = learn.build_examples(rigged_data, shared=SHARED)
     _table("discrete", groups, {"uniform": uniform, "paper": paper, "learned": w}, cfg["learn"]["tau"])
     print(f"discrete benchmark: {time.perf_counter() - t0:.1f} s")
 
 
 def refine(args, have_shared: bool):
-    cfg = learn.load_config(CONFIG_DIR / "learn" / "refine.toml")
+    cfg = learn.load_config(packaged("learn", "refine.toml"))
     data = dict(cfg["data"])
     if not have_shared:
         data["sources"] = [s for s in data["sources"] if s == "procedural"]
     t0 = time.perf_counter()
-    train = learn.build_examples(data)
-    paper = learn.paper_weights()["refine"]
+    train = learn.build_examples(data, shared=SHARED)
+    paper = np.asarray(PAPER.refine)
     if args.refine:
-        w = np.asarray(penalty_weights(args.refine)["refine"])
+        w = np.asarray(load_options(args.refine).weights.refine)
     else:
-        res = learn.learn_refine(train, cfg)
+        res = learn.learn_refine(
+            train, learn.refine_settings(cfg), weights0=learn.initial_weights(cfg, "refine"),
+            refine=learn.refine_params(cfg),
+        )
         w = res.weights
         print(f"\nlearned refinement weights in {res.seconds:.1f} s on {len(res.examples)} dev examples")
         print(learn.format_curve(res))
         if args.out:
             Path(args.out).mkdir(parents=True, exist_ok=True)
-            text = learn.weights_toml(learn.paper_weights()["discrete"], w, "bench_learn.py: learned refine")
+            text = learn.weights_toml(np.asarray(PAPER.discrete), w, "bench_learn.py: learned refine")
             (Path(args.out) / "learned_refine.toml").write_text(text)
     print("weights  " + " ".join(f"{n:>12s}" for n in learn.REFINE_NAMES))
     for k, v in (("paper", paper), ("learned", w)):
         print(f"{k:8s} " + " ".join(f"{x:12.5g}" for x in v))
-    hold = learn.build_examples(learn._merge(data, cfg["eval"]["data"]))
+    hold = learn.build_examples({**data, **cfg["eval"]["data"]}, shared=SHARED)
     groups = {
         "procedural (train)": [e for e in train if e.source == "procedural"],
         "rigged (train)": [e for e in train if e.source == "rigged"],
@@ -134,8 +142,8 @@ def refine(args, have_shared: bool):
     for src, exs in groups.items():
         if not exs:
             continue
-        p = learn.evaluate_refine(exs, paper, cfg.get("refine_params"))
-        q = learn.evaluate_refine(exs, w, cfg.get("refine_params"))
+        p = learn.evaluate_refine(exs, paper, learn.refine_params(cfg))
+        q = learn.evaluate_refine(exs, w, learn.refine_params(cfg))
         print(
             f"{src:22s} {len(exs):3d} {p['start_error']:8.4f} {p['rmse']:8.4f} {p['mean_error']:8.4f} "
             f"{q['rmse']:8.4f} {q['mean_error']:8.4f}"

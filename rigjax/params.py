@@ -188,7 +188,7 @@ class EvalParams:
     rel_weight: float = _c(ge=0, le=1)
     b2b_step: float = _c(ge=1e-4, le=1)
     map_samples: int = _c(ge=2, le=10000)
-    gt_select: str = _c(choices=("weighted", "all"))
+    gt_select: str = _c(choices=("weighted", "all", "weighted_or_rigid"))
 
 
 @dataclass(frozen=True)

@@ -7,10 +7,12 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from conftest import ROOT, require_shared
+from conftest import CORPUS, ROOT, SHARED, require_shared
 
 from rigjax import evaluate as ev
-from rigjax.errors import EmbeddingError, RigError
+from rigjax import metrics
+from rigjax._config import packaged
+from rigjax.errors import ConfigError, EmbeddingError, RigError
 from rigjax.skeleton import load_skeleton
 
 # ----------------------------------------------------------------------------- synthetic
@@ -140,7 +142,7 @@ def test_run_eval_rows_and_failures(monkeypatch, capsys, tmp_path):
     gt = _synthetic_gt()
     monkeypatch.setattr(ev, "splits", lambda: {"dev": {"rigged": ["good", "bad", "odd"]}})
 
-    def fake_gt(model):
+    def fake_gt(model, corpus=None, params=None):
         if model == "odd":
             return ev.GroundTruth(**{**gt.__dict__, "model": "odd", "template": None})
         return gt
@@ -174,7 +176,22 @@ def test_run_eval_rows_and_failures(monkeypatch, capsys, tmp_path):
 
 # ----------------------------------------------------------------------------- configs
 
-CONFIGS = sorted((ROOT / "configs" / "correspondence").glob("*.toml"))
+CONFIGS = sorted(packaged("correspondence").glob("*.toml"))
+RIGGED = CORPUS / "rigged"
+
+
+def test_metrics_reexported_and_shared_root(monkeypatch, tmp_path):
+    for name in metrics.__all__:
+        assert getattr(ev, name) is getattr(metrics, name)
+    monkeypatch.delenv("RIGJAX_SHARED", raising=False)
+    with pytest.raises(ConfigError, match="RIGJAX_SHARED"):
+        ev.shared_root()
+    assert ev.shared_root(dev_fallback=True) == ev.Path.cwd().parent / "shared"
+    assert ev.shared_root(tmp_path) == tmp_path
+    monkeypatch.setenv("RIGJAX_SHARED", str(tmp_path))
+    assert ev.rigged_corpus() == tmp_path / "corpus" / "rigged"
+    with pytest.raises(ConfigError, match="no such ground-truth model folder"):
+        ev.load_ground_truth("fox")  # the corpus comes from the environment, not the package's location
 
 
 def test_correspondence_configs_are_well_formed():
@@ -191,18 +208,18 @@ def test_correspondence_configs_are_well_formed():
 def test_correspondence_names_exist_in_ground_truth():
     require_shared("corpus", "rigged")
     for path in CONFIGS:
-        gt = ev.load_ground_truth(path.stem)
+        gt = ev.load_ground_truth(path.stem, RIGGED)
         assert set(gt.correspondence.values()) <= set(gt.all_names), path.stem
         assert gt.weights.shape == (len(gt.vertices), len(gt.joints))
         assert np.allclose(gt.weights.sum(1), 1.0)
         assert (gt.parents < 0).sum() == 1, path.stem  # extra roots were attached
         assert gt.L > 0 and gt.template in ("human", "quadruped")
-    wolf = ev.load_ground_truth("quaternius_wolf")
+    wolf = ev.load_ground_truth("quaternius_wolf", RIGGED)
     assert sorted(r for r, _ in wolf.attached_pieces) == ["IKBackLeg.L", "IKBackLeg.R", "IKFrontLeg.L",
                                                           "IKFrontLeg.R"]
-    robot = ev.load_ground_truth("robot_expressive")
+    robot = ev.load_ground_truth("robot_expressive", RIGGED)
     assert len(robot.joints) == 36 and robot.correspondence.get("lfoot") is None
-    spider = ev.load_ground_truth("spider")  # no map: found by pattern, no template
+    spider = ev.load_ground_truth("spider", RIGGED)  # no map: found by pattern, no template
     assert spider.template is None and len(spider.joints) == 37
 
 
@@ -218,7 +235,7 @@ def _reference(case):
     require_shared("corpus", "rigged", CASES[case])
     ref = json.loads((d / "rigeval.json").read_text())
     a = np.loadtxt(d / "skeleton.out")
-    gt = ev.load_ground_truth(CASES[case])
+    gt = ev.load_ground_truth(CASES[case], RIGGED)
     names = load_skeleton(gt.template).names
     return ref, gt, a[:, 1:4], a[:, 4].astype(np.int64), names, np.loadtxt(d / "attachment.out")
 
@@ -297,9 +314,18 @@ def test_run_eval_dev_split_with_reference_rigs(monkeypatch, capsys):
         raise EmbeddingError("not in this test")
 
     monkeypatch.setattr(pipeline, "rig", fake_rig)
-    assert ev.run_eval("dev") == 1
+    assert ev.run_eval("dev", shared=SHARED) == 1
     lines = {ln.split()[0]: ln for ln in capsys.readouterr().out.splitlines()[2:]}
     assert set(lines) == {"cesium_man", "male_base_mesh", "fox", "quaternius_wolf", "rigged_simple", "spider"}
     for m, (ref, *_rest) in refs.items():
         assert lines[m].split()[1] == f"{ref['cd_j2j']:.2f}" and lines[m].endswith("ok")
     assert "FAILED EmbeddingError" in lines["quaternius_wolf"] and "skipped" in lines["spider"]
+
+
+def test_input_rotation_axis_degrees_matches_matrix(tmp_path, monkeypatch):
+    """male_base_mesh gives its rotation both ways: axis/degrees alone must give the same matrix."""
+    cfg = ev.correspondence_config("male_base_mesh")["input_rotation"]
+    from rigjax.geometry import axis_vector, rotation_about_axis
+
+    R = rotation_about_axis(axis_vector(cfg["axis"]), np.radians(cfg["degrees"]))
+    np.testing.assert_allclose(R, cfg["matrix"], atol=1e-12)

@@ -1,6 +1,7 @@
 """Weight learning: the structured hinge (vs brute force and finite differences), max-margin on procedural
 characters, the refinement-weight gradient (vs central differences), the CLI core's weights TOML."""
 
+import dataclasses
 import math
 
 import jax
@@ -9,12 +10,17 @@ import numpy as np
 import pytest
 
 from rigjax import learn
-from rigjax._config import CONFIG_DIR, penalty_weights
+from rigjax._config import packaged
 from rigjax.errors import ConfigError
+from rigjax.graph import graph_from_edges
+from rigjax.learn import refine_weights
+from rigjax.params import default_options, load_options
+from rigjax.search import best_embeddings
 
-DISCRETE = CONFIG_DIR / "learn" / "discrete.toml"
-REFINE = CONFIG_DIR / "learn" / "refine.toml"
+DISCRETE = packaged("learn", "discrete.toml")
+REFINE = packaged("learn", "refine.toml")
 VAR = 0.15  # the configs' [data] variation: the examples are shared with run_learn's (module cache)
+PAPER = default_options().weights
 
 
 def random_pool(rng, N=3, K=5):
@@ -129,6 +135,12 @@ def test_dev_only_and_config_errors(tmp_path):
     )
     with pytest.raises(ConfigError, match="margin must be float"):
         learn.run_learn("discrete", bad, tmp_path / "o.toml", progress=False)
+    with pytest.raises(ConfigError, match="unknown key 'iteratons'"):
+        learn.discrete_settings(learn.load_config(DISCRETE, overrides={"learn": {"iteratons": 3}}))
+    with pytest.raises(ConfigError, match="select must be"):
+        learn.refine_settings(learn.load_config(REFINE, overrides={"learn": {"select": "median"}}))
+    with pytest.raises(ConfigError, match="refine_params"):
+        learn.refine_params({"refine_params": {"max_round": 1}})
 
 
 def test_cli_learn_error_is_one_line(tmp_path, capsys):
@@ -144,7 +156,8 @@ def test_learn_discrete_procedural_beats_uniform():
     embed at least as many correctly as the uniform start (which fails two of them)."""
     exs = [learn.procedural_example("biped", s, VAR) for s in (1, 2, 3)]
     cfg = learn.load_config(DISCRETE, overrides={"learn": {"iterations": 4, "inner_steps": 100}})
-    res = learn.learn_discrete(exs, cfg)
+    w0 = learn.initial_weights(cfg, "discrete")
+    res = learn.learn_discrete(exs, learn.discrete_settings(cfg), weights0=w0)
     assert res.weights.shape == (9,) and np.all(res.weights >= 0)
     assert np.all(res.initial == res.initial[0])
     assert len(res.curve) == 5
@@ -160,9 +173,9 @@ def test_learn_discrete_procedural_beats_uniform():
 def test_run_learn_discrete_writes_weights_toml(tmp_path, capsys):
     out = tmp_path / "w.toml"
     res = learn.run_learn("discrete", DISCRETE, out, variant="small", progress=False)
-    w = penalty_weights(out)
-    np.testing.assert_allclose(w["discrete"], res.weights, rtol=1e-5)
-    np.testing.assert_allclose(w["refine"], learn.paper_weights()["refine"])
+    w = load_options(out).weights
+    np.testing.assert_allclose(w.discrete, res.weights, rtol=1e-5)
+    np.testing.assert_allclose(w.refine, PAPER.refine)
     text = out.read_text()
     assert "names = [" in text and "rigjax learn discrete" in text
     res2 = learn.run_learn("discrete", DISCRETE, None, variant="small", progress=False)
@@ -171,65 +184,156 @@ def test_run_learn_discrete_writes_weights_toml(tmp_path, capsys):
 
 
 def small_refine_params():
-    return learn.load_config(REFINE, variant="small")["refine_params"]
+    return learn.refine_params(learn.load_config(REFINE, variant="small"))
 
 
-def test_refine_gradient_matches_central_differences():
-    """Implicit-adjoint gradient of the joint error w.r.t. the log-weights vs central differences.
+def _fd(ex, theta, js, params, eps):
+    return np.array([
+        (learn.refine_loss(ex, theta + eps * e, joints0=js, params=params).loss
+         - learn.refine_loss(ex, theta - eps * e, joints0=js, params=params).loss) / (2 * eps)
+        for e in np.eye(4)
+    ])  # fmt: skip
 
-    The whole refinement (candidate rounds, continuation, hard nearest-medial kinks) is only piecewise
-    smooth in the weights; the gradient describes one tight solve with fixed candidates, so the check
-    runs that (``[small] refine_params``), started next to its minimum. Kinks make single step sizes
-    unreliable: the best of three must agree."""
+
+def _start_near_minimum(ex, theta, params):
+    """The refinement's answer with ``params`` (None: production), jittered by 1e-4: the checked
+    solve must move (from a start already within its tolerance it stops at once, the joints do not
+    depend on the weights and every difference quotient is 0)."""
+    j1 = learn.refine_loss(ex, theta, params=params).joints
+    return j1, j1 + np.random.default_rng(0).normal(scale=1e-4, size=j1.shape)
+
+
+def test_refine_gradient_matches_central_differences_tight_solve():
+    """Implicit-adjoint gradient of the joint error w.r.t. the log-weights vs central differences,
+    on one tight solve (``[small] refine_params``: no rounds, no continuation, tolerance 1e-12).
+    Kinks (hard nearest medial sample) make single step sizes unreliable: the best of three must agree."""
     ex = learn.procedural_example("biped", 1, VAR)
     params = small_refine_params()
-    theta = np.log(learn.paper_weights()["refine"])
-    _, _, j1, res = learn.refine_loss(ex, theta, params=params)
-    assert res == 0
-    js = j1 + np.random.default_rng(0).normal(scale=1e-4, size=j1.shape)
-    v, g, j2, res = learn.refine_loss(ex, theta, joints0=js, params=params)
-    assert res == 0 and np.abs(j2 - j1).max() < 1e-3
-    errs = []
-    for eps in (3e-3, 1e-3, 3e-4):
-        fd = np.array(
-            [
-                (
-                    learn.refine_loss(ex, theta + eps * e, joints0=js, params=params)[0]
-                    - learn.refine_loss(ex, theta - eps * e, joints0=js, params=params)[0]
-                )
-                / (2 * eps)
-                for e in np.eye(4)
-            ]
-        )
-        errs.append(np.abs(fd - g).max() / np.abs(g).max())
+    theta = np.log(PAPER.refine)
+    j1, js = _start_near_minimum(ex, theta, params)
+    r = learn.refine_loss(ex, theta, joints0=js, params=params)
+    assert r.converged and np.abs(r.joints - j1).max() < 1e-3
+    errs = [np.abs(_fd(ex, theta, js, params, eps) - r.grad).max() / np.abs(r.grad).max()
+            for eps in (3e-3, 1e-3, 3e-4)]  # fmt: skip
     assert min(errs) < 0.05, errs
-    assert abs(g.sum()) < 0.05 * np.abs(g).max()  # the energy's scale does not move its minimiser
+    assert abs(r.grad.sum()) < 0.05 * np.abs(r.grad).max()  # the energy's scale does not move its minimiser
+
+
+def test_refine_gradient_central_differences_production_solve():
+    """The same check on the solve that carries the gradient in production: default RefineParams
+    (candidates, temperatures, L-BFGS, ``final_rtol = final_atol = 1e-8``, ``final_max_steps``).
+
+    Only the stop-gradient pre-solves (continuation, candidate rounds) are skipped (``max_rounds = 0``,
+    ``tau_medial = 0``): the gradient treats them as constants, and their path is not a continuous
+    function of the weights (measured on biped-1 from its discrete start: a 1e-7 change of one
+    log-weight moves joints by up to 2e-3 and the loss by ~1e-6, while the gradient predicts 5e-13),
+    so no difference quotient of the whole pipeline can check a gradient of size ~5e-6.
+
+    Step and tolerance from the solve's resolution (measured): at tolerance 1e-8 the solve's answer
+    wobbles by ~3e-7 in the joints, ~2e-9 in the loss (``noise`` below, measured again here), so a
+    step ``eps`` carries a difference-quotient error ~noise / eps; above eps ~ 3e-3 the minimiser
+    crosses kinks (hard nearest medial sample) and the quotient jumps (x60 off). eps = 1e-3 is the
+    largest smooth step: measured error 13 % of max |g|, so 30 % is asserted, with the noise bound
+    checked to be small enough for that to mean something."""
+    ex = learn.procedural_example("biped", 1, VAR)
+    params = dataclasses.replace(default_options().refine, max_rounds=0, tau_medial=0.0)
+    theta = np.log(PAPER.refine)
+    _, js = _start_near_minimum(ex, theta, None)
+    r = learn.refine_loss(ex, theta, joints0=js, params=params)
+    assert r.converged
+    gmax = np.abs(r.grad).max()
+    noise = max(abs(learn.refine_loss(ex, theta + 1e-7 * e, joints0=js, params=params).loss - r.loss)
+                for e in np.eye(4)[:2])  # fmt: skip
+    eps = 1e-3
+    assert noise / eps < 0.5 * gmax, (noise, gmax)
+    fd = _fd(ex, theta, js, params, eps)
+    assert np.abs(fd - r.grad).max() < 0.3 * gmax, (fd, r.grad)
+    big = np.abs(r.grad) > 0.5 * gmax
+    assert np.all(np.sign(fd[big]) == np.sign(r.grad[big]))
+
+
+def test_production_refine_from_its_own_answer_is_flagged_not_converged():
+    """The full production refinement restarted at its own answer gives back the start (no lower
+    energy found): a zero gradient that says nothing; refine_loss must not call it converged."""
+    ex = learn.procedural_example("biped", 1, VAR)
+    theta = np.log(PAPER.refine)
+    j1 = learn.refine_loss(ex, theta).joints
+    r = learn.refine_loss(ex, theta, joints0=j1)
+    assert not r.converged and np.all(r.grad == 0)
+
+
+def test_learn_refine_drops_unconverged_gradients(monkeypatch):
+    """Defect: gradients of solves that did not converge were averaged in. With sgd (step = -lr * g)
+    and fix_scale off, the step must be the converged example's gradient alone."""
+    good, bad = (
+        learn.Example(n, "procedural", None, None, None, np.zeros(1), np.zeros((1, 3)), np.zeros((1, 3)),
+                      np.ones(1, bool), disc=object())
+        for n in ("good", "bad")
+    )  # fmt: skip
+    g_good, g_bad = np.array([1.0, -2.0, 0.5, 0.0]), np.array([1e3, 1e3, -1e3, 1e3])
+
+    def fake(ex, theta, joints0=None, params=None):
+        conv = ex.name == "good"
+        return refine_weights.RefineEval(1.0 if conv else 5.0, g_good if conv else g_bad, np.zeros((1, 3)),
+                                         0 if conv else 8, conv)  # fmt: skip
+
+    monkeypatch.setattr(refine_weights, "refine_loss", fake)
+    s = learn.RefineSettings(iterations=1, learning_rate=0.1, optimizer="sgd", fix_scale=False, select="last")
+    res = learn.learn_refine([good, bad], s, weights0=PAPER.refine)
+    np.testing.assert_allclose(np.log(res.weights), np.log(PAPER.refine) - 0.1 * g_good)
+    assert res.curve[0]["n_dropped"] == 1 and res.curve[0]["dropped"] == ["bad"]
+    assert res.curve[0]["loss"] == pytest.approx(3.0)  # the loss still counts every example
+    assert res.curve[0]["grad_norm"] == pytest.approx(np.linalg.norm(g_good))
+    # every solve unconverged: no step at all (not a momentum step on a zero gradient)
+    s = dataclasses.replace(s, optimizer="adam", iterations=2)
+    res = learn.learn_refine([bad], s, weights0=PAPER.refine)
+    np.testing.assert_allclose(res.weights, PAPER.refine)
+    assert [c["n_dropped"] for c in res.curve] == [1, 1, 1]
+
+
+def test_discrete_accuracy_is_the_predictions_not_the_oracles():
+    """Defect: n_correct (and the best iterate chosen by it) came from the loss-augmented oracle's
+    embedding, which is pulled towards wrong embeddings. With a large margin the oracle's top
+    embedding is wrong where the plain search (the prediction) is right; the curve must report
+    the prediction, i.e. what evaluate_discrete says with the same weights and beam."""
+    exs = [learn.procedural_example("biped", s, VAR) for s in (1, 2)]
+    cfg = learn.load_config(DISCRETE, overrides={"learn": {"iterations": 0, "margin": 2.0}})
+    s = learn.discrete_settings(cfg)
+    w = np.asarray(PAPER.discrete)
+    res = learn.learn_discrete(exs, s, weights0=w)
+    pred = learn.evaluate_discrete(exs, w, s.tau, beam_width=s.beam_width)
+    oracle_correct = 0
+    for ex in exs:
+        aug = learn.loss_augmentation(ex.graph, ex.good, s.margin, s.tau, s.delta, s.delta_shape)
+        top = best_embeddings(ex.graph, ex.reduced, k=s.beam_keep, weights=w, beam_width=s.beam_width,
+                              augment=aug)[0][0]  # fmt: skip
+        oracle_correct += bool(np.all(learn.site_distances(ex.graph, ex.good, top) < s.tau))
+    assert pred["n_correct"] != oracle_correct  # the two differ here (else this test shows nothing)
+    assert res.curve[0]["n_correct"] == pred["n_correct"]
+    assert res.curve[0]["mean_dist"] == pytest.approx(np.mean([r["mean_dist"] for r in pred["rows"]]))
 
 
 def test_run_learn_refine_small_writes_toml(tmp_path):
     out = tmp_path / "r.toml"
     res = learn.run_learn("refine", REFINE, out, variant="small", progress=False)
-    w = penalty_weights(out)
-    np.testing.assert_allclose(w["refine"], res.weights, rtol=1e-5)
-    np.testing.assert_allclose(w["discrete"], learn.paper_weights()["discrete"])
+    w = load_options(out).weights
+    np.testing.assert_allclose(w.refine, res.weights, rtol=1e-5)
+    np.testing.assert_allclose(w.discrete, PAPER.discrete)
     assert len(res.curve) == 3 and all(np.isfinite(r["loss"]) for r in res.curve)
-    assert np.mean(np.log(res.weights)) == pytest.approx(np.mean(np.log(learn.paper_weights()["refine"])))
+    assert np.mean(np.log(res.weights)) == pytest.approx(np.mean(np.log(PAPER.refine)))
     assert res.curve[res.extra["selected"]]["loss"] == min(r["loss"] for r in res.curve)
 
 
 @pytest.mark.parametrize("shape", ["step", "ramp"])
 def test_loss_augmentation_decomposes_delta(shape):
     """Summing the augmentation over an embedding's sites gives exactly margin * Delta."""
-    from rigjax.graph import graph_from_edges
-    from rigjax.learn import loss_augmentation, structured_loss
-
     rng = np.random.default_rng(0)
     X = rng.uniform(0, 1, (12, 3))
     g = graph_from_edges(X, np.full(12, 0.05), [(i, i + 1) for i in range(11)])
     good = np.array([0, 3, 5, 7])
-    aug = loss_augmentation(g, good, margin=0.2, tau=0.3, shape=shape)
+    aug = learn.loss_augmentation(g, good, margin=0.2, tau=0.3, shape=shape)
     for _ in range(20):
         sites = rng.integers(0, 12, 4)
         total = aug[np.arange(4), sites].sum()
-        assert total == pytest.approx(0.2 * structured_loss(g, good, sites, 0.3, "mean", shape))
-    assert loss_augmentation(g, good, 0.2, 0.3, kind="max") is None
+        assert total == pytest.approx(0.2 * learn.structured_loss(g, good, sites, 0.3, "mean", shape))
+    assert learn.loss_augmentation(g, good, 0.2, 0.3, kind="max") is None
