@@ -36,6 +36,8 @@ from .errors import MeshError
 from .params import NormalizeParams, default_options
 
 SUPPORTED_SUFFIXES = (".obj", ".off", ".ply", ".stl", ".glb", ".gltf")
+# Bounding-box diagonals outside this range cannot be prepared in float64 (squared areas over/underflow).
+_MIN_SIZE, _MAX_SIZE = 1e-50, 1e50
 
 
 @dataclass(frozen=True, eq=False)
@@ -585,9 +587,15 @@ def mesh_from_arrays(
     # must not set the weld and area tolerances.
     ref = np.unique(F)
     lo, hi = V[ref].min(0), V[ref].max(0)
-    diagonal = float(np.linalg.norm(hi - lo))
+    with np.errstate(over="ignore"):  # an overflowing size is refused just below
+        diagonal = float(np.hypot.reduce(hi - lo))
     if not diagonal > 0:
         raise MeshError(f"{source}: zero extent (all {len(ref)} vertices of the faces coincide)")
+    if not _MIN_SIZE <= diagonal <= _MAX_SIZE:  # areas and squared distances would over/underflow
+        raise MeshError(
+            f"{source}: the mesh is {diagonal:.3g} units across; scale it to within "
+            f"[{_MIN_SIZE:g}, {_MAX_SIZE:g}] (the coordinates' squares must stay finite)"
+        )
 
     # 1. Weld, among the referenced vertices; an unreferenced one joins a referenced one within reach.
     tol = float(p.weld_tolerance) * diagonal

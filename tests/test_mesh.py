@@ -239,6 +239,21 @@ def test_large_offsets_keep_float64_precision():
     np.testing.assert_array_equal(m.input_vertices, V)
 
 
+@pytest.mark.parametrize("size", [1e-30, 1e30])
+def test_extreme_sizes_normalize_the_same(size):
+    V, F = make_sphere(subdivisions=2)
+    ref, m = mesh_from_arrays(V, F), mesh_from_arrays(V * size + 3 * size, F)
+    np.testing.assert_allclose(m.vertices, ref.vertices, atol=1e-12)
+    np.testing.assert_array_equal(m.faces, ref.faces)
+
+
+@pytest.mark.parametrize("size", [1e-60, 1e60, 1e200])
+def test_sizes_whose_squares_overflow_are_mesh_errors(size):
+    V, F = make_sphere(subdivisions=1)
+    with pytest.raises(MeshError, match="units across"):
+        mesh_from_arrays(V * size, F, source="huge.obj")
+
+
 def test_normalize_params_change_the_result(tmp_path):
     """Each NormalizeParams field reaches mesh_from_arrays, and load_mesh passes the object on."""
     base = default_options().normalize
