@@ -9,26 +9,35 @@ in one process:
   sizes), so a mesh whose sphere count falls in an already seen bucket shows ``new = 0``;
 - ``beam`` / ``exact``: best of ``--repeat`` later calls (wall seconds, everything from the graph
   to the embedding: padding, candidate sites, the single-joint table, the search, path splitting)
-  with the default beam width and with the exact search (``beam_width=0``), and the CPU seconds of
-  the beam call (XLA may use both cores);
+  with a width-16 beam and with the default exact search (``beam_width=0``, proved optimal within
+  the budget), and the CPU seconds of the beam call (XLA may use both cores);
 - the original's ``discrete`` time (one core) from ``X_log.txt``, and whether our embedding is the
   original's (``c`` lines of ``X_discrete.txt``) and the exact one.
 
-The persistent XLA cache is switched off (``RIGJAX_NO_CACHE=1``) unless ``--persistent-cache``, so
-``compile`` is the real in-process compile time.
+The persistent XLA cache is off unless ``--persistent-cache``, so ``compile`` is the real
+in-process compile time.
 
-    /work/venv/bin/python benchmarks/bench_embedding.py [--repeat 5] [--meshes test Model1 ...]
+    .venv/bin/python benchmarks/bench_embedding.py [--repeat 5] [--meshes test Model1 ...]
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import re
 import statistics
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
+
+from rigjax import penalties as P
+from rigjax import search
+from rigjax._cache import enable_compilation_cache
+from rigjax.geometry import next_pow2
+from rigjax.graph import graph_from_edges
+from rigjax.params import default_options
+from rigjax.skeleton import load_skeleton, reduce_skeleton
 
 SHARED = Path(__file__).resolve().parent.parent.parent / "shared"
 REF = SHARED / "reference" / "pinocchio"
@@ -43,20 +52,10 @@ def main() -> None:
     args = ap.parse_args()
     if not REF.exists():
         raise SystemExit(f"needs {REF} (reference data)")
-    if not args.persistent_cache:
-        os.environ["RIGJAX_NO_CACHE"] = "1"
-    import numpy as np
-
-    import rigjax  # noqa: F401  (float64)
-    from rigjax import penalties as P
-    from rigjax import search
-    from rigjax.graph import graph_from_edges
-    from rigjax.skeleton import load_skeleton, reduce_skeleton
-
+    if args.persistent_cache:
+        enable_compilation_cache()
     red = reduce_skeleton(load_skeleton("human"))
 
-    def caches():
-        return (P.score_candidates._cache_size(), P.static_table._cache_size(), P.score_pairs._cache_size())
 
     head = (
         f"{'mesh':7} {'n':>4} {'N':>4} {'first':>6} {'compile':>7} {'new':>3} {'cache':>7} | "
@@ -78,13 +77,13 @@ def main() -> None:
         orig = float(re.search(r"discrete=([\d.]+)", timing).group(1))
 
         g = graph_from_edges(S[:, :3], S[:, 3], E)
-        before = caches()
+        before = P.kernel_cache_size()
         t0 = time.perf_counter()
-        e = search.discrete_embed(g, red)
+        e = search.discrete_embed(g, red, beam_width=16)
         first = time.perf_counter() - t0
         compile_s = e.report["compile_seconds"]
-        search.discrete_embed(g, red, beam_width=0)  # compile the exact search's shapes too
-        new = sum(b - a for a, b in zip(before, caches()))
+        search.discrete_embed(g, red)  # compile the exact search's shapes too
+        new = P.kernel_cache_size() - before
 
         def best(g=g, **kw):
             out, cpu, emb = np.inf, np.inf, None
@@ -96,14 +95,14 @@ def main() -> None:
                     out, cpu = dt, dc
             return out, cpu, emb
 
-        tb, cb, eb = best()
-        te, _, ee = best(beam_width=0)
+        tb, cb, eb = best(beam_width=16)
+        te, _, ee = best()
         same = bool(np.array_equal(eb.sites, ref_sites))
         agree = bool(np.array_equal(eb.sites, ee.sites))
         rows.append((name, tb, te, orig, same, agree))
         print(
-            f"{name:7} {g.n:4d} {P.bucket(g.n, 32):4d} {first:6.2f} {compile_s:7.2f} {new:3d} "
-            f"{str(sum(caches())):>7} | {tb:7.4f} {cb:6.3f} {te:7.4f} | {orig:6.3f} {tb / orig:5.2f} | "
+            f"{name:7} {g.n:4d} {next_pow2(g.n, 32):4d} {first:6.2f} {compile_s:7.2f} {new:3d} "
+            f"{P.kernel_cache_size():>7} | {tb:7.4f} {cb:6.3f} {te:7.4f} | {orig:6.3f} {tb / orig:5.2f} | "
             f"{same!s:5} {agree!s:5} {eb.report['expanded']}/{ee.report['expanded']}",
             flush=True,
         )
@@ -117,8 +116,11 @@ def main() -> None:
             f"same embedding as the original {sum(r[4] for r in rows)}/{len(rows)}, "
             f"beam = exact {sum(r[5] for r in rows)}/{len(rows)}"
         )
-    width = search.stage_params("embedding")["beam_width"]
-    print(f"default beam width {width}; python {sys.version.split()[0]}")
+    p = default_options().embedding
+    print(
+        f"default beam_width {p.beam_width} (0: exact, budget {p.exact_max_expansions} expansions / "
+        f"{p.exact_time_limit:g} s); python {sys.version.split()[0]}"
+    )
 
 
 if __name__ == "__main__":

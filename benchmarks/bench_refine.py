@@ -7,10 +7,10 @@ after the first, which filters out other processes on a shared machine), the fir
 seconds, solver steps and rounds, our final energy next to our energy at the original's refined
 joints, the median distance to them, and the original's ``refine`` TIMING (one core).
 
-    /work/venv/bin/python benchmarks/bench_refine.py [--repeat 3] [--meshes test Model1 ...]
+    .venv/bin/python benchmarks/bench_refine.py [--repeat 3] [--meshes test Model1 ...]
         [--solvers lbfgs bfgs nonlinear_cg] [--batch] [--threads 1]
 
-The persistent compilation cache is disabled (``RIGJAX_NO_CACHE=1``) so compile times are real.
+The persistent compilation cache stays off (it is opt-in) so compile times are real.
 ``--threads 1`` runs XLA single-threaded, like the original. ``--batch`` also times all meshes in one
 vmapped ``refine_batch`` call.
 """
@@ -46,16 +46,19 @@ def _args():
 
 def main() -> None:
     args = _args()
-    os.environ.setdefault("RIGJAX_NO_CACHE", "1")
     if args.threads == 1:
         flags = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + flags).strip()
+    # Imported here, after XLA_FLAGS is set: XLA reads it once, when jax starts.
+    import dataclasses
+
     import numpy as np
 
     import rigjax
     from rigjax import refine as R
     from rigjax.field import build_distance_field
     from rigjax.mesh import load_mesh
+    from rigjax.params import default_options
     from rigjax.spheres import medial_samples
 
     if not SHARED.exists():
@@ -76,9 +79,10 @@ def main() -> None:
         orig = dict(re.findall(r"(\w+)=([\d.]+)", timing))["refine"]
         cases[name] = (field, medial, j0, ref, float(orig))
 
-    solvers = args.solvers or [R.refine_config().solver]
+    base = default_options().refine
+    solvers = args.solvers or [base.solver]
     for solver in solvers:
-        params = {"solver": solver}
+        params = dataclasses.replace(base, solver=solver)
         print(f"solver={solver}")
         print(
             f"{'mesh':8} {'M':>6} {'first':>7} {'run':>7} {'cpu':>6} {'steps':>5} {'rnd':>3} "

@@ -15,7 +15,9 @@ Conventions
 * Quaternions are ``(x, y, z, w)`` (glTF and scipy order).
 
 All functions are pure functions of arrays, broadcast over leading frame axes ``...`` and are
-jit-able; ``parents`` must be concrete (a tuple, list or numpy array), not a traced value.
+jit-able; ``parents`` must be concrete (a tuple, list or numpy array), not a traced value. They
+run in float64 (:func:`rigjax._x64.float64`); differentiate or jit them inside
+``jax.enable_x64(True)`` to keep float64 throughout.
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ from collections.abc import Sequence
 
 import jax.numpy as jnp
 import numpy as np
+
+from ._x64 import float64
 
 __all__ = [
     "axis_angle_to_matrix",
@@ -44,6 +48,7 @@ __all__ = [
 # --------------------------------------------------------------------------- rotations
 
 
+@float64
 def axis_angle_to_matrix(aa):
     """Rodrigues' formula. ``aa`` (..., 3) axis times angle (radians) -> (..., 3, 3).
 
@@ -67,6 +72,7 @@ def _skew(v):
     return jnp.stack([jnp.stack([o, -z, y], -1), jnp.stack([z, o, -x], -1), jnp.stack([-y, x, o], -1)], -2)
 
 
+@float64
 def quaternion_to_matrix(q):
     """Unit quaternion ``q`` (..., 4) as (x, y, z, w) -> rotation matrix (..., 3, 3).
 
@@ -85,6 +91,7 @@ def quaternion_to_matrix(q):
     )
 
 
+@float64
 def matrix_to_quaternion(r):
     """Rotation matrix (..., 3, 3) -> unit quaternion (..., 4) as (x, y, z, w) with ``w >= 0``.
 
@@ -109,6 +116,7 @@ def matrix_to_quaternion(r):
     return jnp.where(q[..., 3:4] < 0, -q, q)
 
 
+@float64
 def matrix_to_axis_angle(r):
     """Rotation matrix (..., 3, 3) -> axis-angle (..., 3), angle in [0, pi]."""
     q = matrix_to_quaternion(r)
@@ -121,6 +129,7 @@ def matrix_to_axis_angle(r):
     return v * scale[..., None]
 
 
+@float64
 def quaternion_multiply(a, b):
     """Hamilton product ``a * b`` of quaternions (..., 4) in (x, y, z, w) order."""
     a = jnp.asarray(a)
@@ -132,6 +141,7 @@ def quaternion_multiply(a, b):
     return jnp.concatenate([v, w], -1)
 
 
+@float64
 def as_rotation_matrix(rotations, n_joints: int | None = None, kind: str = "auto"):
     """Rotations in any of the accepted forms -> matrices (..., J, 3, 3).
 
@@ -179,6 +189,7 @@ def _homogeneous(rot, trans):
     return jnp.concatenate([top, bottom], -2)
 
 
+@float64
 def forward_kinematics(rotations, rest_joints, parents, root_translation=None, *, kind: str = "auto"):
     """Posed joint frames from local joint rotations.
 
@@ -215,6 +226,7 @@ def forward_kinematics(rotations, rest_joints, parents, root_translation=None, *
     return _homogeneous(wr, wt), wt
 
 
+@float64
 def skinning_transforms(world, rest_joints):
     """Per-joint skinning matrices ``M_j = G_j @ T(-rest_j)`` (..., J, 4, 4): rest point -> posed."""
     world = jnp.asarray(world)
@@ -224,12 +236,14 @@ def skinning_transforms(world, rest_joints):
     return _homogeneous(r, t)
 
 
+@float64
 def bone_transforms(joint_transforms, parents):
     """Bone skinning matrices (..., J-1, 4, 4): bone b uses joint ``parents[b + 1]``'s matrix."""
     par = _parents_tuple(parents)
     return jnp.asarray(joint_transforms)[..., np.asarray(par[1:], dtype=np.int64), :, :]
 
 
+@float64
 def pose_bones(rotations, rest_joints, parents, root_translation=None, *, kind: str = "auto"):
     """Shortcut: local rotations -> (bone transforms (..., J-1, 4, 4), joint positions (..., J, 3))."""
     world, pos = forward_kinematics(rotations, rest_joints, parents, root_translation, kind=kind)
@@ -239,6 +253,7 @@ def pose_bones(rotations, rest_joints, parents, root_translation=None, *, kind: 
 # --------------------------------------------------------------------------- skinning
 
 
+@float64
 def lbs(vertices, weights, transforms):
     """Linear blend skinning.
 
@@ -268,6 +283,7 @@ def _dual_quaternions(transforms):
     return qr, qd
 
 
+@float64
 def dqs(vertices, weights, transforms):
     """Dual-quaternion skinning (Kavan et al. 2008) with rigid bone transforms.
 

@@ -14,8 +14,8 @@ Three jitted kernels share one set of term functions, each working on a flat bat
 
 Everything numeric is an argument (graph arrays, skeleton arrays, weights, constants), never a
 closure, so each kernel compiles once per padded shape bucket: a second mesh whose sphere count
-falls in the same bucket (:func:`bucket`) compiles nothing new. The joint being placed is a
-per-row array, so rows placing different joints share one call.
+falls in the same bucket (:func:`rigjax.geometry.next_pow2`) compiles nothing new. The joint
+being placed is a per-row array, so rows placing different joints share one call.
 
 The forms follow the released code (``../shared/docs/pinocchio-notes.md`` §1.8), in basis order
 ``dist, global_dot, sym, double, foot, dup, dot, extrem, disjoint``:
@@ -34,14 +34,15 @@ walked on the shortest-path tree of the *parent* sphere (``predecessors[parent]`
 
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._config import penalty_weights, stage_params
+from ._x64 import float64
+from .geometry import next_pow2
+from .params import EmbeddingParams, default_options
 
 #: Basis order (as ``configs/penalties/*.toml`` ``[discrete] names``).
 BASIS_NAMES = ("dist", "global_dot", "sym", "double", "foot", "dup", "dot", "extrem", "disjoint")
@@ -109,34 +110,24 @@ class PenaltyParams(NamedTuple):
     cap: jax.Array  # a single weighted term above this rejects, 1
 
 
-def bucket(n: int, minimum: int = 1) -> int:
-    """Padded size: the next power of two >= max(n, minimum)."""
-    n = max(int(n), minimum, 1)
-    return 1 << (n - 1).bit_length()
-
-
-def penalty_params(params: dict | None = None) -> PenaltyParams:
-    """:class:`PenaltyParams` from ``[embedding]`` of ``configs/stages.toml`` updated by ``params``."""
-    p = stage_params("embedding")
-    p.update(params or {})
-    keys = ("dist_play_factor", "double_min_radius", "nomatch", "reject_value", "single_term_cap")
-    return jax.device_put(PenaltyParams(*(np.float64(p[k]) for k in keys)))
-
-
-@functools.cache
-def _default_weights() -> tuple:
-    return tuple(penalty_weights()["discrete"])
+@float64
+def penalty_params(params: EmbeddingParams | None = None) -> PenaltyParams:
+    """:class:`PenaltyParams` (device scalars) of ``params`` (default: the packaged ``[embedding]``)."""
+    p = default_options().embedding if params is None else params
+    values = (p.dist_play_factor, p.double_min_radius, p.nomatch, p.reject_value, p.single_term_cap)
+    return jax.device_put(PenaltyParams(*(np.float64(v) for v in values)))
 
 
 def default_weights() -> np.ndarray:
-    """(9,) discrete weights of ``configs/penalties/pinocchio2007.toml`` (read once)."""
-    return np.asarray(_default_weights(), dtype=np.float64)
+    """(9,) the packaged discrete weights (``default_options().weights.discrete``)."""
+    return np.asarray(default_options().weights.discrete, dtype=np.float64)
 
 
+@float64
 def graph_arrays(graph, n_pad: int | None = None, d_pad: int | None = None) -> GraphArrays:
-    """Pad a :class:`rigjax.graph.Graph` to ``n_pad`` spheres (default :func:`bucket`, at least 32)."""
+    """Pad a :class:`rigjax.graph.Graph` to ``n_pad`` spheres (default the next power of two, at least 32)."""
     n = graph.n
-    N = n_pad or bucket(n, 32)
+    N = n_pad or next_pow2(n, 32)
     # ExtremPF only looks at neighbours o of i with r_i <= 2 r_o: keep just those.
     E = np.asarray(graph.edges, dtype=np.int64).reshape(-1, 2)
     src = np.concatenate([E[:, 0], E[:, 1]])
@@ -147,7 +138,7 @@ def graph_arrays(graph, n_pad: int | None = None, d_pad: int | None = None) -> G
     src, dst = src[order], dst[order]
     slot = np.arange(len(src)) - np.searchsorted(src, src)  # position within each adjacency list
     deg = int(slot.max()) + 1 if len(slot) else 0
-    D = d_pad or bucket(deg, 16)
+    D = d_pad or next_pow2(deg, 16)
     if N < n or D < deg:
         raise ValueError(f"padding ({N}, {D}) smaller than the graph ({n} spheres, degree {deg})")
     centres = np.zeros((N, 3))
@@ -194,8 +185,9 @@ def chain_top_down(reduced, c: int) -> tuple[int, ...]:
     return tuple(reversed(reduced.chains[c]))
 
 
-def skel_arrays(reduced, s_pad: int | None = None) -> SkelArrays:
-    """JAX arrays of a :class:`rigjax.skeleton.ReducedSkeleton` (chains padded to ``s_pad``)."""
+def skel_arrays_host(reduced, s_pad: int | None = None) -> SkelArrays:
+    """:class:`SkelArrays` of numpy arrays of a :class:`rigjax.skeleton.ReducedSkeleton` (chains
+    padded to ``s_pad``); :func:`skel_arrays` puts them on the device."""
     C = reduced.n_joints
     full = reduced.full
     fpos = full.scaled_positions
@@ -235,7 +227,13 @@ def skel_arrays(reduced, s_pad: int | None = None) -> SkelArrays:
         cumfrac=cumfrac,
         lca=lca,
     )
-    return jax.device_put(arrays)
+    return arrays
+
+
+@float64
+def skel_arrays(reduced, s_pad: int | None = None) -> SkelArrays:
+    """JAX arrays of a :class:`rigjax.skeleton.ReducedSkeleton` (chains padded to ``s_pad``)."""
+    return jax.device_put(skel_arrays_host(reduced, s_pad))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -453,8 +451,10 @@ def _combine(pp, weights, static6, dyn4):
     return basis, jnp.where(rejected, pp.reject, jnp.sum(wb, axis=-1))
 
 
-def combine_basis(static6, dyn4, nomatch: float = 1e10) -> np.ndarray:
-    """(P, 9) basis (numpy) from :data:`static_table`'s (P, 6) and :data:`score_pairs`'s (P, 4)."""
+def combine_basis(static6, dyn4, nomatch: float | None = None) -> np.ndarray:
+    """(P, 9) basis (numpy) from :data:`static_table`'s (P, 6) and :data:`score_pairs`'s (P, 4);
+    ``nomatch`` defaults to the packaged ``[embedding] nomatch``."""
+    nomatch = default_options().embedding.nomatch if nomatch is None else nomatch
     static6, dyn4 = np.asarray(static6), np.asarray(dyn4)
     gd = np.minimum(static6[:, 1] + dyn4[:, 0], nomatch)
     cols = [static6[:, 0], gd, dyn4[:, 1], dyn4[:, 2], static6[:, 2], static6[:, 3], static6[:, 4]]
@@ -494,7 +494,8 @@ def _score_candidates(ga, sa, pp, weights, joint, match, cand, dynamic=True):
 #: must be matched), ``match[b]`` its partial embedding (sphere per reduced joint, -1 unmatched),
 #: ``cand[b]`` the candidate spheres (-1 padding: total ``inf``). Rows with ``joint <= 0`` (the root)
 #: cost 0. ``dynamic=False`` leaves out every term that depends on joints other than the parent.
-score_candidates = jax.jit(_score_candidates, static_argnames="dynamic")
+_score_candidates_jit = jax.jit(_score_candidates, static_argnames="dynamic")
+score_candidates = float64(_score_candidates_jit)
 
 
 def _static_table(ga, sa, pp, weights, joint, parent_site, cand):
@@ -516,7 +517,8 @@ def _static_table(ga, sa, pp, weights, joint, parent_site, cand):
 #: extrem (``inf`` if one of them rejects), the unweighted parent part of global_dot (``nomatch`` if
 #: it rejects), and the six unweighted single-joint terms (dist, global_dot parent part, foot, dup,
 #: dot, extrem).
-static_table = jax.jit(_static_table)
+_static_table_jit = jax.jit(_static_table)
+static_table = float64(_static_table_jit)
 
 
 def _score_pairs(ga, sa, pp, weights, states, sidx, joint, cand, rest, gdp):
@@ -545,9 +547,10 @@ def _score_pairs(ga, sa, pp, weights, states, sidx, joint, cand, rest, gdp):
 #: (-1 padding) in the partial embedding ``states[sidx[i]]``, with its single-joint part from
 #: :data:`static_table`; ``dynamic`` holds the unweighted global_dot sibling part, sym, double and
 #: disjoint. Equal to :data:`score_candidates`'s total and basis (:func:`combine_basis`).
-score_pairs = jax.jit(_score_pairs)
+_score_pairs_jit = jax.jit(_score_pairs)
+score_pairs = float64(_score_pairs_jit)
 
 
 def kernel_cache_size() -> int:
     """Number of compiled versions of the three kernels in this process."""
-    return score_candidates._cache_size() + static_table._cache_size() + score_pairs._cache_size()
+    return sum(f._cache_size() for f in (_score_candidates_jit, _static_table_jit, _score_pairs_jit))

@@ -76,6 +76,7 @@ joints is zero by design). It is only locally valid: the argmin can switch betwe
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from functools import partial
@@ -87,8 +88,10 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from ._config import penalty_weights, stage_params
+from ._x64 import float64
 from .errors import RefinementError
+from .geometry import next_pow2, point_segment_distance_jax
+from .params import RefineParams, default_options
 
 #: Coordinate of the padding medial samples (far from the unit cube: never the nearest).
 FAR = 1.0e3
@@ -98,71 +101,23 @@ FAR = 1.0e3
 # configuration and topology (static, hashable)
 
 
-@dataclass(frozen=True)
-class RefineConfig:
-    """Static refinement constants (``[refine]`` of configs/stages.toml); hashable for ``jax.jit``."""
-
-    samples_per_bone: int = 10
-    dead_zone: float = 0.003
-    depth_offset: float = 0.05
-    medial_cap: float = 0.001
-    length_eps: float = 1e-4
-    length_clamp: float = -10.0
-    length_floor: float = 0.5
-    sym_floor: float = 1.05
-    sym_eps: float = 0.001
-    angle_offset: float = 0.3
-    angle_flip: float = 10.0
-    tau_distance: float = 1e-4
-    tau_gate: float = 1e-3
-    tau_ratio: float = 0.01
-    tau_angle: float = 1e-3
-    tau_flip: float = 0.02
-    tau_medial: float = 0.003
-    candidates: int = 1024
-    candidate_groups: int = 5
-    group_candidates: int = 256
-    candidate_radius: float = 0.25
-    bisection_steps: int = 24
-    max_rounds: int = 8
-    medial_bucket: int = 0
-    solver: str = "lbfgs"
-    history_length: int = 30
-    rtol: float = 1e-6
-    atol: float = 1e-6
-    max_steps: int = 500
-    final_max_steps: int = 200
-    final_rtol: float = 1e-8
-    final_atol: float = 1e-8
-
-    def hard(self) -> RefineConfig:
-        """The same constants with every temperature 0: the original's hard forms."""
-        return _replace(self, tau_distance=0.0, tau_gate=0.0, tau_ratio=0.0, tau_angle=0.0, tau_flip=0.0)
+def _config(params: RefineParams | None) -> RefineParams:
+    """``params`` or the packaged ``[refine]``. The frozen :class:`RefineParams` is hashable, so it
+    is the static configuration of the jitted solves (one compile per distinct value)."""
+    if params is None:
+        return default_options().refine
+    if not isinstance(params, RefineParams):
+        raise TypeError(
+            f"params must be a rigjax.params.RefineParams (e.g. dataclasses.replace("
+            f"default_options().refine, max_steps=50)), got {type(params).__name__}"
+        )
+    return params
 
 
-def _replace(cfg: RefineConfig, **kw) -> RefineConfig:
-    d = dict(cfg.__dict__)
-    d.update(kw)
-    return RefineConfig(**d)
-
-
-def refine_config(params: dict[str, Any] | RefineConfig | None = None) -> RefineConfig:
-    """``[refine]`` of stages.toml, updated by ``params`` (a dict of the same keys) -> RefineConfig."""
-    if isinstance(params, RefineConfig):
-        return params
-    base = stage_params("refine")
-    known = RefineConfig.__dataclass_fields__
-    d = {k: v for k, v in base.items() if k in known}
-    if params:
-        unknown = set(params) - set(known)
-        if unknown:
-            raise ValueError(f"unknown refinement parameter(s): {sorted(unknown)}")
-        d.update(params)
-    cfg = RefineConfig(**d)
-    return _replace(
-        cfg,
-        **{k: type(getattr(RefineConfig(), k))(getattr(cfg, k)) for k in known},
-    )
+def _hard(cfg: RefineParams) -> RefineParams:
+    """The same constants with every temperature 0: the original's hard forms."""
+    zero = dict.fromkeys(("tau_distance", "tau_gate", "tau_ratio", "tau_angle", "tau_flip"), 0.0)
+    return dataclasses.replace(cfg, **zero)
 
 
 @dataclass(frozen=True)
@@ -230,30 +185,21 @@ def _step(x, tau: float):
     return jax.nn.sigmoid(x / tau)
 
 
-def _sample_fractions(cfg: RefineConfig) -> jax.Array:
+def _sample_fractions(cfg: RefineParams) -> jax.Array:
     return jnp.arange(cfg.samples_per_bone, dtype=jnp.float64) / cfg.samples_per_bone
 
 
-def _bone_samples(joints, child, parent, cfg: RefineConfig):
+def _bone_samples(joints, child, parent, cfg: RefineParams):
     """(J, 3) joints -> (B, S, 3) samples ``m_child (1 - f) + m_parent f``, f = k/S, k = 0..S-1."""
     f = _sample_fractions(cfg)[None, :, None]
     return joints[child][:, None, :] * (1.0 - f) + joints[parent][:, None, :] * f
-
-
-def _sdf(field, x):
-    """Signed distance (negative inside) of the field at (..., 3) points, JAX."""
-    if hasattr(field, "sdf"):
-        return field.sdf(x)
-    from .field import field_value  # pragma: no cover - protocol fallback
-
-    return field_value(field, x)
 
 
 # ---------------------------------------------------------------------------------------------------
 # the four penalties
 
 
-def _pieces(joints, template, field, med_d2, topo: Topology, cfg: RefineConfig):
+def _pieces(joints, template, field, med_d2, topo: Topology, cfg: RefineParams):
     """Per-bone penalty pieces, from the squared nearest-medial distances ``med_d2`` (B, S).
 
     Returns a dict of per-bone arrays: ``surface`` (B,), ``length`` (B,), ``angle`` (B,),
@@ -262,7 +208,7 @@ def _pieces(joints, template, field, med_d2, topo: Topology, cfg: RefineConfig):
     child, parent, sym_b, mirror = topo.arrays()
     td, tg, tr, ta, tf = cfg.tau_distance, cfg.tau_gate, cfg.tau_ratio, cfg.tau_angle, cfg.tau_flip
     x = _bone_samples(joints, child, parent, cfg)
-    depth = -_sdf(field, x)
+    depth = -field.sdf(x)
     md = jnp.sqrt(med_d2 + 1e-30)
     cap = cfg.medial_cap + _smax(jnp.zeros_like(depth), cfg.depth_offset - depth, td)
     v = _smin(md, cap, td)
@@ -424,7 +370,7 @@ def _radius_select(d2, k: int, hi: float, iterations: int):
     return lo, idx, used
 
 
-def _candidates(joints, medial, topo: Topology, cfg: RefineConfig) -> Candidates:
+def _candidates(joints, medial, topo: Topology, cfg: RefineParams) -> Candidates:
     """Candidate sets at ``joints`` (M must exceed ``cfg.candidates``).
 
     Bisection on counts (a top-k over M ~ 8k-33k samples is ~8x slower on CPU): a pool of at most
@@ -493,18 +439,7 @@ def _soft_nearest_d2_cand(x, cand: Candidates, tau):
 TAU_HARD = 1e-9
 
 
-def _point_segment_dist(x, a, b):
-    """Distance of points x (..., n, 3) to segments a-b (..., 3) -> (..., n)."""
-    ab = b - a
-    t = (
-        jnp.einsum("...nk,...k->...n", x - a[..., None, :], ab)
-        / jnp.maximum(jnp.sum(ab**2, axis=-1), 1e-30)[..., None]
-    )
-    q = a[..., None, :] + jnp.clip(t, 0.0, 1.0)[..., None] * ab[..., None, :]
-    return jnp.sqrt(jnp.sum((x - q) ** 2, axis=-1))
-
-
-def _certified(joints, cand: Candidates, field, topo: Topology, cfg: RefineConfig):
+def _certified(joints, cand: Candidates, field, topo: Topology, cfg: RefineParams):
     """(B, S) bool: the candidate nearest distance equals the exact one.
 
     A medial sample p missing from a group's set is either outside the bone's pool, so
@@ -516,10 +451,12 @@ def _certified(joints, cand: Candidates, field, topo: Topology, cfg: RefineConfi
     child, parent, _, _ = topo.arrays()
     x = _bone_samples(joints, child, parent, cfg)
     d_found = jnp.sqrt(_nearest_d2_cand(x, cand))
-    room_b = cand.radius_bone[:, None] - _point_segment_dist(x, cand.bone_a, cand.bone_b)
-    room_g = cand.radius_group[..., None] - _point_segment_dist(_grouped(x, cand), cand.group_a, cand.group_b)
+    room_b = cand.radius_bone[:, None] - point_segment_distance_jax(x, cand.bone_a, cand.bone_b)
+    room_g = cand.radius_group[..., None] - point_segment_distance_jax(
+        _grouped(x, cand), cand.group_a, cand.group_b
+    )
     room = jnp.minimum(room_b, room_g.reshape(room_b.shape))
-    depth = -_sdf(field, x)
+    depth = -field.sdf(x)
     cap = cfg.medial_cap + _smax(jnp.zeros_like(depth), cfg.depth_offset - depth, cfg.tau_distance)
     return (d_found <= room) | (cap + 20.0 * cfg.tau_distance <= room)
 
@@ -528,7 +465,7 @@ def _certified(joints, cand: Candidates, field, topo: Topology, cfg: RefineConfi
 # energies
 
 
-def _energy_cand(joints, template, weights, field, cand: Candidates, topo: Topology, cfg: RefineConfig,
+def _energy_cand(joints, template, weights, field, cand: Candidates, topo: Topology, cfg: RefineParams,
                  soft=None):  # fmt: skip
     """Weighted energy with the candidates' nearest medial distances (soft-min at temperature ``soft``,
     a traced scalar, unless None)."""
@@ -538,7 +475,7 @@ def _energy_cand(joints, template, weights, field, cand: Candidates, topo: Topol
     return jnp.dot(weights, _basis(_pieces(joints, template, field, d2, topo, cfg)))
 
 
-def _pieces_exact_nearest(joints, template, field, medial, topo: Topology, cfg: RefineConfig):
+def _pieces_exact_nearest(joints, template, field, medial, topo: Topology, cfg: RefineParams):
     child, parent, _, _ = topo.arrays()
     x = _bone_samples(joints, child, parent, cfg)
     return _pieces(joints, template, field, _nearest_d2_brute(x, medial), topo, cfg)
@@ -550,16 +487,18 @@ def _energy_terms_jit(joints, template, field, medial, topo, cfg):
 
 
 def _weights_array(weights) -> jax.Array:
-    w = penalty_weights()["refine"] if weights is None else weights
+    w = default_options().weights.refine if weights is None else weights
     w = jnp.asarray(w, dtype=jnp.float64)
     if w.shape[-1:] != (4,):
         raise ValueError(f"refinement weights must have shape (4,), got {w.shape}")
     return w
 
 
+@float64
 def refinement_terms(
-    joints, template, parents, symmetric, field, medial_points, *, params=None, smooth: bool = True
-) -> jax.Array:
+    joints, template, parents, symmetric, field, medial_points, *, params: RefineParams | None = None,
+    smooth: bool = True,
+) -> jax.Array:  # fmt: skip
     """The four unweighted refinement penalties, summed over bones.
 
     Parameters
@@ -569,29 +508,31 @@ def refinement_terms(
     parents, symmetric : length-J int sequences (static topology, ``Skeleton.parents/.symmetric``).
     field : distance field pytree with a JAX ``.sdf(x (..., 3)) -> (...)`` (negative inside).
     medial_points : (M, 3) raw medial samples (the exact nearest is found by brute force).
-    params : dict of ``[refine]`` overrides; ``smooth=False`` gives the original's hard forms.
+    params : :class:`rigjax.params.RefineParams`, default ``default_options().refine``;
+        ``smooth=False`` gives the original's hard forms (every temperature 0).
 
     Returns
     -------
     (4,) JAX array: surface, length, orientation, symmetry.
     """
     topo = topology(parents, symmetric)
-    cfg = refine_config(params)
+    cfg = _config(params)
     if not smooth:
-        cfg = cfg.hard()
+        cfg = _hard(cfg)
     return _energy_terms_jit(
         jnp.asarray(joints, jnp.float64), jnp.asarray(template, jnp.float64), field,
         jnp.asarray(medial_points, jnp.float64), topo, cfg,
     )  # fmt: skip
 
 
+@float64
 def refinement_energy(
-    joints, template, parents, symmetric, field, medial_points, weights=None, *, params=None,
-    smooth: bool = True,
+    joints, template, parents, symmetric, field, medial_points, weights=None, *,
+    params: RefineParams | None = None, smooth: bool = True,
 ) -> jax.Array:  # fmt: skip
     """The weighted refinement energy ``weights . refinement_terms(...)`` (scalar, JAX).
 
-    ``weights`` (4,) defaults to ``penalty_weights()["refine"]`` = (15000, 0.25, 2, 1). Differentiable
+    ``weights`` (4,) defaults to ``default_options().weights.refine``. Differentiable
     in ``joints``, ``template`` and ``weights`` (and jit-able when called inside a traced function).
     """
     w = _weights_array(weights)
@@ -601,7 +542,7 @@ def refinement_energy(
 
 @partial(jax.jit, static_argnames=("topo", "cfg"))
 def _bound_jit(joints, template, weights, field, medial, topo, cfg):
-    hard = _pieces_exact_nearest(joints, template, field, medial, topo, cfg.hard())
+    hard = _pieces_exact_nearest(joints, template, field, medial, topo, _hard(cfg))
     # surface: v' is within e = tau_distance log 2 of v (smin/smax each move by <= tau log 2, in
     # opposite directions); h(t) = gate(t - a) t^2 is nondecreasing for t >= 0, so the largest
     # deviation from the hard sample value lies at an end of [v - e, v + e].
@@ -622,7 +563,7 @@ def _bound_jit(joints, template, weights, field, medial, topo, cfg):
     # by 9 sigmoid(-|cos| / tau_flip); theta = 0 for cos >= 1 - 1e-8 in the hard form adds
     # cube(theta_true) - cube(0).
     ta, tf = cfg.tau_angle, cfg.tau_flip
-    cfg_true = _replace(cfg.hard(), tau_angle=1e-300)  # theta without the hard zeroing near 0
+    cfg_true = dataclasses.replace(_hard(cfg), tau_angle=1e-300)  # theta without the hard zeroing near 0
     true = _pieces_exact_nearest(joints, template, field, medial, topo, cfg_true)
     th = true["theta"]
     c = true["cos"]
@@ -641,8 +582,10 @@ def _bound_jit(joints, template, weights, field, medial, topo, cfg):
     return jnp.dot(jnp.abs(weights), per_term), per_term
 
 
+@float64
 def smoothing_bound(
-    joints, template, parents, symmetric, field, medial_points, weights=None, *, params=None
+    joints, template, parents, symmetric, field, medial_points, weights=None, *,
+    params: RefineParams | None = None,
 ) -> tuple[float, np.ndarray]:
     """Upper bound on ``|E_smooth - E_hard|`` at these joints (same nearest medial samples).
 
@@ -652,7 +595,7 @@ def smoothing_bound(
     0.28-0.75 (mostly the gate of samples near the dead zone).
     """
     topo = topology(parents, symmetric)
-    cfg = refine_config(params)
+    cfg = _config(params)
     total, per = _bound_jit(
         jnp.asarray(joints, jnp.float64), jnp.asarray(template, jnp.float64), _weights_array(weights),
         field, jnp.asarray(medial_points, jnp.float64), topo, cfg,
@@ -664,7 +607,7 @@ def smoothing_bound(
 # the solve
 
 
-def _solver(cfg: RefineConfig, final: bool = False):
+def _solver(cfg: RefineParams, final: bool = False):
     rtol, atol = (cfg.final_rtol, cfg.final_atol) if final else (cfg.rtol, cfg.atol)
     name = cfg.solver.lower()
     if name == "bfgs":
@@ -681,12 +624,7 @@ def _objective(y, args, topo, cfg):
     return _energy_cand(y, template, weights, field, cand, topo, cfg, tau)
 
 
-@partial(jax.jit, static_argnames=("topo", "cfg"))
-def _exact_energy_jit(joints, template, weights, field, medial, topo, cfg):
-    return jnp.dot(weights, _basis(_pieces_exact_nearest(joints, template, field, medial, topo, cfg)))
-
-
-def _refine_core(joints0, template, weights, field, medial, topo: Topology, cfg: RefineConfig,
+def _refine_core(joints0, template, weights, field, medial, topo: Topology, cfg: RefineParams,
                  differentiable: bool = True):  # fmt: skip
     """Traceable refinement of one skeleton. Returns (joints (J, 3), report dict of JAX scalars).
 
@@ -712,10 +650,10 @@ def _refine_core(joints0, template, weights, field, medial, topo: Topology, cfg:
 
     def energies(y, cand):
         """(smooth, hard) energies with the candidates' nearest medial samples."""
-        return jnp.stack([_energy_cand(y, t_sg, w_sg, f_sg, cand, topo, c) for c in (cfg, cfg.hard())])
+        return jnp.stack([_energy_cand(y, t_sg, w_sg, f_sg, cand, topo, c) for c in (cfg, _hard(cfg))])
 
     def energies_brute(y):
-        pieces = [_pieces_exact_nearest(y, t_sg, f_sg, m_sg, topo, c) for c in (cfg, cfg.hard())]
+        pieces = [_pieces_exact_nearest(y, t_sg, f_sg, m_sg, topo, c) for c in (cfg, _hard(cfg))]
         return jnp.stack([jnp.dot(w_sg, _basis(p)) for p in pieces])
 
     def cond(state):
@@ -790,32 +728,31 @@ def _refine_batch_jit(joints0, template, weights, fields, medial, topo, cfg, dif
     )
 
 
-def _bucket(n: int, minimum: int) -> int:
-    return max(minimum, 1 << max(0, int(n - 1).bit_length()))
-
-
+@float64
 def pad_medial(medial_points, size: int | None = None, k: int | None = None) -> jax.Array:
     """(M, 3) medial samples padded with far points (never the nearest) to ``size`` rows.
 
-    ``size`` defaults to the next power of two above M and the candidate count ``k`` (so one compile
-    serves every mesh of the bucket).
+    ``size`` defaults to the next power of two above M and the candidate count ``k`` (default the
+    packaged ``[refine] candidates``), so one compile serves every mesh of the bucket.
     """
     m = np.asarray(medial_points, dtype=np.float64).reshape(-1, 3)
-    kk = refine_config().candidates if k is None else k
-    n = _bucket(len(m), kk + 1) if size is None else int(size)
+    kk = default_options().refine.candidates if k is None else k
+    n = next_pow2(len(m), kk + 1) if size is None else int(size)
     if n < len(m) or n < kk + 1:
         raise ValueError(f"cannot pad {len(m)} medial samples to {n} (need > {kk})")
     return jnp.asarray(np.concatenate([m, np.full((n - len(m), 3), FAR)]))
 
 
-def _pad_for(medial_points, cfg: RefineConfig, size: int = 0) -> jax.Array:
+def _pad_for(medial_points, cfg: RefineParams, size: int = 0) -> jax.Array:
     n = len(np.asarray(medial_points).reshape(-1, 3))
-    size = max(_bucket(n, cfg.candidates + 1), cfg.medial_bucket, size)
+    size = max(next_pow2(n, cfg.candidates + 1), cfg.medial_bucket, size)
     return pad_medial(medial_points, size, cfg.candidates)
 
 
+@float64
 def refine_joints(
-    joints0, template, parents, symmetric, field, medial_points, weights=None, *, params=None
+    joints0, template, parents, symmetric, field, medial_points, weights=None,
+    params: RefineParams | None = None,
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
     """Refine embedded joints, JAX-traceable (``jax.grad`` through it w.r.t. weights and template).
 
@@ -826,15 +763,16 @@ def refine_joints(
     parents, symmetric : static topology (length-J int sequences).
     field : distance-field pytree with ``.sdf`` (passed as an argument, never closed over).
     medial_points : (M, 3) raw medial samples, M > ``candidates`` (pad with :func:`pad_medial`).
-    weights : (4,) (surface, length, orientation, symmetry), default (15000, 0.25, 2, 1).
-    params : dict of ``[refine]`` overrides.
+    weights : (4,) (surface, length, orientation, symmetry), default ``default_options().weights.refine``.
+    params : :class:`rigjax.params.RefineParams`, default ``default_options().refine`` (static:
+        one compile per distinct value).
 
     Returns
     -------
     joints : (J, 3) refined joints; report : dict of JAX scalars (see :func:`refine_embedding`).
     """
     topo = topology(parents, symmetric)
-    cfg = refine_config(params)
+    cfg = _config(params)
     return _refine_jit(jnp.asarray(joints0, jnp.float64), jnp.asarray(template, jnp.float64),
                        _weights_array(weights), field, jnp.asarray(medial_points, jnp.float64), topo, cfg,
                        differentiable=True)  # fmt: skip
@@ -867,8 +805,9 @@ def _skeleton_arrays(skeleton):
     return np.asarray(skeleton.scaled_positions, dtype=np.float64), skeleton.parents, skeleton.symmetric
 
 
+@float64
 def refine_embedding(
-    joints0, skeleton, field, medial_points, weights=None, *, params=None
+    joints0, skeleton, field, medial_points, weights=None, params: RefineParams | None = None
 ) -> tuple[np.ndarray, dict[str, Any]]:
     """Refine a discrete embedding of ``skeleton`` (the released code's continuous stage).
 
@@ -878,8 +817,9 @@ def refine_embedding(
     skeleton : :class:`rigjax.Skeleton` (template ``scaled_positions``, ``parents``, ``symmetric``).
     field : distance-field pytree with a JAX ``.sdf`` (:class:`rigjax.field.DistanceField`).
     medial_points : (M, 3) all raw medial samples (padded here to a power-of-two bucket).
-    weights : (4,) refinement weights, default ``penalty_weights()["refine"]``.
-    params : dict of ``[refine]`` overrides (temperatures, candidates, solver, tolerances...).
+    weights : (4,) refinement weights, default ``default_options().weights.refine``.
+    params : :class:`rigjax.params.RefineParams` (temperatures, candidates, solver, tolerances...),
+        default ``default_options().refine``.
 
     Returns
     -------
@@ -900,7 +840,7 @@ def refine_embedding(
         raise ValueError(f"joints0 must have shape {template.shape}, got {joints0.shape}")
     if not np.all(np.isfinite(joints0)):
         raise RefinementError(f"refinement of {skeleton.name!r}: the start joints are not finite")
-    cfg = refine_config(params)
+    cfg = _config(params)
     out, rep = _refine_jit(jnp.asarray(joints0), jnp.asarray(template), _weights_array(weights), field,
                            _pad_for(medial_points, cfg), topology(parents, symmetric), cfg,
                            differentiable=False)  # fmt: skip
@@ -920,6 +860,7 @@ def _pad_leaf(x, n: int):
     return jnp.pad(x, pad, constant_values=fill)
 
 
+@float64
 def stack_fields(fields):
     """Stack distance-field pytrees of one structure, padding differing leaves along axis 0.
 
@@ -941,8 +882,9 @@ def stack_fields(fields):
     return jax.tree_util.tree_unflatten(treedef, out)
 
 
+@float64
 def refine_batch(
-    joints0, skeleton, fields, medial_points, weights=None, *, params=None
+    joints0, skeleton, fields, medial_points, weights=None, params: RefineParams | None = None
 ) -> tuple[np.ndarray, list[dict[str, Any]]]:
     """Refine several meshes' embeddings of one skeleton in one vmapped call.
 
@@ -961,10 +903,10 @@ def refine_batch(
     """
     template, parents, symmetric = _skeleton_arrays(skeleton)
     topo = topology(parents, symmetric)
-    cfg = refine_config(params)
+    cfg = _config(params)
     j0 = jnp.asarray(np.stack([np.asarray(j, np.float64) for j in joints0]))
     n = max(len(np.asarray(m).reshape(-1, 3)) for m in medial_points)
-    size = max(_bucket(n, cfg.candidates + 1), cfg.medial_bucket)
+    size = max(next_pow2(n, cfg.candidates + 1), cfg.medial_bucket)
     med = jnp.stack([pad_medial(m, size, cfg.candidates) for m in medial_points])
     stacked = fields if not isinstance(fields, list | tuple) else stack_fields(fields)
     out, rep = _refine_batch_jit(j0, jnp.asarray(template), _weights_array(weights), stacked, med, topo, cfg)

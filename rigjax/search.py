@@ -23,18 +23,26 @@ partial embedding (tighter, and admissible by the same argument: the notes' "not
 admissible" does not hold for these monotone terms) but leaves out the joints whose parent is not
 placed.
 
-Exact (``beam_width=0``): best-first branch and bound. A layered beam of width
-``exact_seed_beam`` gives a first complete embedding and bound U; then states are popped in f = g +
-h order (``pop_batch`` per kernel call) and children are kept only if f < U, U dropping whenever a
-better complete embedding appears; the search ends when no state has f < U. The result is an
-embedding of minimum total penalty ("exact" = the minimum of :func:`score_embedding` over every
-assignment of candidate sites with no rejected joint and total below the budget); ties may be
-broken differently than in Pinocchio.
+Exact (``beam_width = 0``, the default): best-first branch and bound with a budget. A layered beam
+of width ``exact_seed_beam`` gives a first complete embedding and bound U; then states are popped
+in f = g + h order (``pop_batch`` per kernel call) and children are kept only if f < U, U dropping
+whenever a better complete embedding appears; the search ends when no state has f < U, which
+proves the best found optimal (``report["optimal"] = True``): an embedding of minimum total penalty
+("exact" = the minimum of :func:`score_embedding` over every assignment of candidate sites with no
+rejected joint and total below the budget; ties may be broken differently than in Pinocchio). If
+``exact_max_expansions`` states have been expanded or ``exact_time_limit`` seconds have passed
+first, the best found so far is returned with ``report["optimal"] = False`` and
+``report["lower_bound"]`` (the smallest f left: no embedding is cheaper); if nothing was found by
+then, :class:`~rigjax.errors.EmbeddingError` says so. On 30 dev human-like meshes
+(``benchmarks/bench_search_optimal.py``) the proof took at most 32k expansions (most under 10k,
+well under a second) except on three pathological ones (0.5M-0.8M expansions, 40-100 s: no
+width-16 embedding, or a total near the budget); the default budget is 10x that 32k, cut at 5 s.
 
-Beam (``beam_width = W > 0``, default 16): depth by depth, the W partial embeddings of lowest f are
-extended by every candidate of the next joint, and the best complete one wins. If the beam dropped
-states and found nothing, the exact search runs (``report["fallback"]``). On the 10 dev reference
-meshes every width >= 2 finds the exact (and the original's) embedding.
+Beam (``beam_width = W > 0``, the heuristic): depth by depth, the W partial embeddings of lowest f
+are extended by every candidate of the next joint, and the best complete one wins
+(``report["optimal"]`` True when no state was dropped, else None: not checked). If the beam dropped
+states and found nothing, the exact search runs (``report["fallback"]``). A width-16 beam finds
+the exact embedding on the 10 dev reference meshes, but it missed it on 6 of the 30 meshes above.
 """
 
 from __future__ import annotations
@@ -42,15 +50,17 @@ from __future__ import annotations
 import heapq
 import math
 import time
-import weakref
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import jax
 import numpy as np
 
 from . import penalties as P
-from ._config import stage_params
+from ._x64 import float64
 from .errors import EmbeddingError, SkeletonError
+from .geometry import next_pow2
+from .params import EmbeddingParams, default_options
 
 # ----------------------------------------------------------------------------------------------
 # Candidate sites
@@ -115,17 +125,19 @@ def _parse_hint(graph, name, value) -> np.ndarray:
     return np.asarray([int(np.argmin(d))], dtype=np.int64)
 
 
-def candidate_sites(graph, reduced, params: dict | None = None, hints: dict | None = None) -> tuple:
+def candidate_sites(
+    graph, reduced, params: EmbeddingParams | None = None, hints: dict | None = None
+) -> tuple:
     """Candidate spheres of each reduced joint (Pinocchio's ``computePossibilities``).
 
     Fat joints: the ``fat_count`` largest spheres; else leaves: extremity spheres; else all spheres.
     ``hints`` maps full-skeleton joint names (that are reduced joints) to ``(x, y, z)`` (the
     nearest sphere) or ``((x, y, z), radius)`` (the spheres within radius of the point, or the
-    nearest if none is): it replaces that joint's candidates. Returns a tuple of C int64 arrays.
+    nearest if none is): it replaces that joint's candidates. ``params`` (``fat_count``) defaults
+    to the packaged ``[embedding]``. Returns a tuple of C int64 arrays.
     """
-    p = stage_params("embedding")
-    p.update(params or {})
-    fat = np.flatnonzero(fat_vertices(graph, int(p["fat_count"])))
+    p = default_options().embedding if params is None else params
+    fat = np.flatnonzero(fat_vertices(graph, p.fat_count))
     limb = np.flatnonzero(limb_vertices(graph))
     every = np.arange(graph.n)
     leaf = reduced.is_leaf
@@ -198,56 +210,65 @@ def split_paths(graph, reduced, sites) -> np.ndarray:
 # The problem: padded arrays, candidates, the single-joint table, counted kernel calls
 
 
-_WARM: set = set()
-# Device copies of what does not change between meshes: skeleton arrays (per ReducedSkeleton
-# object), penalty constants and weights (per value). Graph arrays are rebuilt for every call.
-_SKELETONS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-_PARAMS: dict = {}
-_WEIGHTS: dict = {}
+class _DeviceCache:
+    """A small LRU store of device arrays keyed by value (bytes of what they were built from), so
+    that meshes sharing a skeleton, weights or constants share one device copy, distinct values
+    never alias, and the store stays bounded."""
+
+    def __init__(self, maxsize: int):
+        self.maxsize = maxsize
+        self.store: OrderedDict = OrderedDict()
+
+    def get(self, key, make):
+        if key in self.store:
+            self.store.move_to_end(key)
+            return self.store[key]
+        value = self.store[key] = make()
+        while len(self.store) > self.maxsize:
+            self.store.popitem(last=False)
+        return value
 
 
-def _cached(store, key, make):
-    try:
-        return store[key]
-    except (KeyError, TypeError):
-        value = make()
-    try:
-        if isinstance(store, dict) and len(store) > 64:
-            store.clear()
-        store[key] = value
-    except TypeError:
-        pass
-    return value
+# Device copies of what does not change between meshes (skeleton arrays, penalty constants,
+# weights) and the kernel shapes already compiled by :meth:`_Problem.warm`. Graph arrays are
+# rebuilt for every call.
+_DEVICE = _DeviceCache(64)
+_WARM = _DeviceCache(256)
+
+
+def _value_key(tag: str, arrays) -> tuple:
+    """A hashable key of numpy arrays by value (shape, dtype and bytes)."""
+    return (tag,) + tuple((a.shape, a.dtype.str, a.tobytes()) for a in map(np.asarray, arrays))
 
 
 class _Problem:
     """Padded graph/skeleton arrays, candidates, weights; counts kernel calls and compile time."""
 
-    def __init__(self, graph, reduced, weights=None, params=None, hints=None, cands=None):
+    def __init__(self, graph, reduced, weights=None, params: EmbeddingParams | None = None, hints=None,
+                 cands=None):  # fmt: skip
         self.graph, self.reduced = graph, reduced
-        self.params = stage_params("embedding")
-        self.params.update(params or {})
+        p = self.params = default_options().embedding if params is None else params
         w = P.default_weights() if weights is None else np.asarray(weights, dtype=np.float64)
         if w.shape != (9,) or not np.all(np.isfinite(w)) or np.any(w < 0):
             raise ValueError(f"weights must be 9 finite non-negative numbers, got {w!r}")
         self.w = w
-        self.weights = _cached(_WEIGHTS, w.tobytes(), lambda: jax.device_put(w))
+        self.weights = _DEVICE.get(_value_key("weights", [w]), lambda: jax.device_put(w))
         self.ga = P.graph_arrays(graph)
-        self.sa = _cached(_SKELETONS, reduced, lambda: P.skel_arrays(reduced))
-        keys = ("dist_play_factor", "double_min_radius", "nomatch", "reject_value", "single_term_cap")
-        pkey = tuple(float(self.params[k]) for k in keys)
-        self.pp = _cached(_PARAMS, pkey, lambda: P.penalty_params(self.params))
+        host = P.skel_arrays_host(reduced)
+        self.sa = _DEVICE.get(_value_key("skeleton", host), lambda: jax.device_put(host))
+        consts = (p.dist_play_factor, p.double_min_radius, p.nomatch, p.reject_value, p.single_term_cap)
+        self.pp = _DEVICE.get(("params",) + consts, lambda: P.penalty_params(p))
         self.C = reduced.n_joints
         self.parent = np.asarray(reduced.c_parent)
-        self.cands = cands if cands is not None else candidate_sites(graph, reduced, self.params, hints)
-        self.budget = float(self.params["budget"])
-        self.reject = float(self.params["reject_value"])
-        self.cap = float(self.params["single_term_cap"])
-        self.nomatch = float(self.params["nomatch"])
+        self.cands = cands if cands is not None else candidate_sites(graph, reduced, p, hints)
+        self.budget = float(p.budget)
+        self.reject = float(p.reject_value)
+        self.cap = float(p.single_term_cap)
+        self.nomatch = float(p.nomatch)
         self.stats = dict(kernel_calls=0, scored=0, compile_seconds=0.0, kernel_seconds=0.0)
-        self.chunk = int(self.params.get("kernel_chunk", 2048))
-        self.small = min(self.chunk, int(self.params.get("kernel_chunk_small", 512)))
-        self.state_pad = P.bucket(int(self.params.get("state_pad", 32)), 8)
+        self.chunk = int(p.kernel_chunk)
+        self.small = min(self.chunk, int(p.kernel_chunk_small))
+        self.state_pad = next_pow2(p.state_pad, 8)
 
     def name(self, c: int) -> str:
         return self.reduced.full.names[self.reduced.c_to_f[c]]
@@ -267,7 +288,7 @@ class _Problem:
             self.chunk,
             self.small,
         )
-        if key in _WARM:
+        if key in _WARM.store:
             return
         C = self.C
         for size in sorted({self.small, self.chunk}):
@@ -275,7 +296,7 @@ class _Problem:
             self._call(P.static_table, z + 1, z, z - 1)
             states = np.full((self.state_pad, C), -1, np.int32)
             self._call(P.score_pairs, states, z, z + 1, z - 1, np.full(size, np.inf), np.zeros(size))
-        _WARM.add(key)
+        _WARM.get(key, lambda: True)
 
     def _launch(self, fn, *args, **kw):
         """Dispatch a kernel call (asynchronous); compile time is counted here."""
@@ -308,7 +329,7 @@ class _Problem:
         k (inf where the sphere is no parent candidate) and ``hfloor`` (C,) its minimum."""
         C, n = self.C, self.graph.n
         X, R, D = self.graph.centres, self.graph.radii, self.graph.dist
-        play = float(self.params["dist_play_factor"])
+        play = float(self.params.dist_play_factor)
         pos = np.asarray(self.reduced.c_positions)
         jj, bb, cc, feas = [], [], [], {}
         for j in range(1, C):
@@ -486,6 +507,9 @@ class _Result:
     deepest: int = 0
     deepest_penalty: float = math.inf
     final: tuple | None = None  # beam: the complete embeddings of the last layer (sites, penalties)
+    optimal: bool | None = None  # exact: True when proved (nothing left below the best found)
+    lower_bound: float = -math.inf  # exact: no complete embedding has a smaller total
+    seconds: float = 0.0
 
     def reach(self, depth: np.ndarray, pen: np.ndarray):
         if len(depth) == 0:
@@ -533,10 +557,21 @@ def _beam(pb: _Problem, width: int, augment: np.ndarray | None = None) -> _Resul
     return res
 
 
-def _astar(pb: _Problem, pop: int, incumbent: _Result | None = None) -> _Result:
-    """Exact best-first branch and bound: states in f order, children kept only if f < the best
-    complete penalty found so far (initially the incumbent's, else the budget). Returns the best
-    complete embedding: nothing left in the frontier can beat it."""
+def _astar(
+    pb: _Problem,
+    pop: int,
+    incumbent: _Result | None = None,
+    max_expansions: int | None = None,
+    time_limit: float | None = None,
+) -> _Result:
+    """Best-first branch and bound: states in f order, children kept only if f < the best complete
+    penalty found so far (initially the incumbent's, else the budget).
+
+    Ends with ``optimal = True`` when no state with f below the best is left (the best found is
+    the minimum; ``lower_bound`` = its penalty), or with ``optimal = False`` once ``max_expansions``
+    states have been expanded or ``time_limit`` seconds have passed (``lower_bound`` = the smallest
+    f left, a bound below every complete embedding not yet found)."""
+    t0 = time.perf_counter()
     C = pb.C
     res = _Result()
     bound = pb.budget
@@ -545,19 +580,20 @@ def _astar(pb: _Problem, pop: int, incumbent: _Result | None = None) -> _Result:
         bound = incumbent.penalty
     heap: list = []
     seq = 0
-
-    def push(sites, pens, fs, depth):
-        nonlocal seq
-        for s, g, f, d in zip(sites, pens.tolist(), fs.tolist(), depth.tolist()):
-            heap.append((f, seq, g, d, s))
-            seq += 1
-
     sites, pens, fs = pb.roots()
     keep = fs < bound
-    push(sites[keep], pens[keep], fs[keep], np.ones(int(keep.sum()), np.int32))
+    for s, g, f in zip(sites[keep], pens[keep].tolist(), fs[keep].tolist()):
+        heap.append((f, seq, g, 1, s))
+        seq += 1
     res.reach(np.ones(len(sites), np.int32), pens)
     heapq.heapify(heap)
+    out_of_budget = False
     while heap and heap[0][0] < bound:
+        if (max_expansions is not None and res.expanded >= max_expansions) or (
+            time_limit is not None and time.perf_counter() - t0 >= time_limit
+        ):
+            out_of_budget = True
+            break
         batch = []
         while heap and len(batch) < pop and heap[0][0] < bound:
             batch.append(heapq.heappop(heap))
@@ -576,6 +612,9 @@ def _astar(pb: _Problem, pop: int, incumbent: _Result | None = None) -> _Result:
         for s, g, f, d in zip(cs[live], cp[live].tolist(), cf[live].tolist(), cd[live].tolist()):
             heapq.heappush(heap, (f, seq, g, d, s))
             seq += 1
+    res.optimal = not out_of_budget
+    res.lower_bound = min(heap[0][0], bound) if out_of_budget and heap else bound
+    res.seconds = time.perf_counter() - t0
     return res
 
 
@@ -595,7 +634,8 @@ class Embedding:
     basis : (9,) float64, unweighted sums of the nine basis penalties (order of
         :data:`rigjax.penalties.BASIS_NAMES`).
     report : dict, search statistics (expanded, scored, kernel_calls, search_seconds,
-        compile_seconds, table_seconds, beam_width, beam_exhausted, dropped, fallback, ...).
+        compile_seconds, table_seconds, beam_width, beam_exhausted, dropped, fallback, optimal,
+        lower_bound, seed_penalty, exact_expanded, exact_seconds, ...).
     """
 
     sites: np.ndarray
@@ -636,47 +676,59 @@ def _score_sites(pb: _Problem, sites):
     return float(per.sum()), basis.sum(axis=0), per
 
 
-def score_embedding(graph, reduced, sites, weights=None, params=None) -> tuple[float, np.ndarray]:
+@float64
+def score_embedding(
+    graph, reduced, sites, weights=None, params: EmbeddingParams | None = None
+) -> tuple[float, np.ndarray]:
     """Penalty of a complete embedding ``sites`` (C,): ``(total, basis (9,))``.
 
     ``total`` is the sum over joints 1..C-1 of the incremental penalty given the joints before it
     (a rejected joint contributes ``reject_value`` = 2); ``basis`` the unweighted sums. The
     embedding fits iff ``total < budget`` and no joint was rejected. Any sites may be given (not
-    only candidate spheres), e.g. a ground truth for weight learning.
+    only candidate spheres), e.g. a ground truth for weight learning. ``weights`` (9,) and
+    ``params`` default to the packaged ones.
     """
     pb = _Problem(graph, reduced, weights, params, cands=())
     total, basis, _ = _score_sites(pb, sites)
     return total, basis
 
 
+@float64
 def discrete_embed(
-    graph, reduced, weights=None, *, beam_width=None, hints=None, params=None, return_final=False,
-    augment=None,
-) -> Embedding:
+    graph, reduced, weights=None, *, beam_width=None, hints=None, params: EmbeddingParams | None = None,
+    return_final=False, augment=None,
+) -> Embedding:  # fmt: skip
     """Embed the reduced skeleton into the sphere graph (Pinocchio's ``discreteEmbed``).
 
     Parameters
     ----------
     graph : rigjax.graph.Graph (normalized units).
     reduced : rigjax.skeleton.ReducedSkeleton.
-    weights : (9,) discrete weights, default ``configs/penalties/pinocchio2007.toml``.
-    beam_width : int, 0 = exact search; default ``[embedding] beam_width``.
+    weights : (9,) discrete weights, default ``default_options().weights.discrete``.
+    beam_width : int overriding ``params.beam_width``: 0 = the exact search within the budget
+        ``params.exact_max_expansions`` / ``params.exact_time_limit`` (the default), N > 0 = a
+        layered beam of width N (a heuristic).
     hints : dict joint name -> (x, y, z) or ((x, y, z), radius), see :func:`candidate_sites`.
-    params : dict overriding ``[embedding]`` of ``configs/stages.toml``.
+    params : :class:`rigjax.params.EmbeddingParams`, default ``default_options().embedding``.
     return_final : also return the beam's last layer (for :func:`best_embeddings`).
     augment : optional (C, n) per-joint, per-sphere loss; the beam ranks states by penalty minus
         its sum (loss-augmented search). Needs ``beam_width > 0``.
+
+    ``report["optimal"]`` is True when the result is proved to be of minimum penalty, False when
+    the exact search's budget ran out first (the best found is returned, ``report["lower_bound"]``
+    bounds the optimum from below), None for a beam that dropped states (not checked).
 
     Raises :class:`rigjax.errors.EmbeddingError` (``joint``, ``best_penalty``) when nothing fits.
     """
     t_start = time.perf_counter()
     pb = _Problem(graph, reduced, weights, params, hints)
-    if beam_width is None:
-        beam_width = int(pb.params.get("beam_width", 0) or 0)
-    beam_width = int(beam_width or 0)
-    pop = int(pb.params.get("pop_batch", 32))
-    seed = int(pb.params.get("exact_seed_beam", 16))
-    pb.state_pad = P.bucket(max(pb.state_pad, beam_width, pop, seed), 8)
+    p = pb.params
+    beam_width = int(p.beam_width if beam_width is None else beam_width)
+    if beam_width < 0:
+        raise ValueError(f"beam_width must be >= 0, got {beam_width}")
+    pop, seed = int(p.pop_batch), int(p.exact_seed_beam)
+    budget = dict(max_expansions=int(p.exact_max_expansions), time_limit=float(p.exact_time_limit))
+    pb.state_pad = next_pow2(max(pb.state_pad, beam_width, pop, seed), 8)
     pb.warm()
     for c, cs in enumerate(pb.cands):
         if len(cs) == 0:
@@ -693,29 +745,51 @@ def discrete_embed(
             raise ValueError("a loss-augmented search (augment=...) needs beam_width > 0")
         if augment.shape != (pb.C, graph.n) or not np.all(np.isfinite(augment)):
             raise ValueError(f"augment must be a finite ({pb.C}, {graph.n}) array, got {augment.shape}")
+    seed_penalty = None
+    exact, exact_expanded = None, 0
     if beam_width > 0:
         res = _beam(pb, beam_width, augment)
+        res.optimal = True if res.dropped == 0 else None  # a beam that dropped nothing is exhaustive
         if res.sites is None and res.dropped:
             fallback = True
-            res2 = _astar(pb, pop)
-            res2.dropped, res2.expanded = res.dropped, res.expanded + res2.expanded
-            res = res2
+            exact = _astar(pb, pop, **budget)
+            exact_expanded = exact.expanded
+            exact.dropped, exact.expanded = res.dropped, res.expanded + exact.expanded
+            res = exact
     else:
         first = _beam(pb, seed) if seed > 0 else None
-        res = _astar(pb, pop, first)
+        if first is not None and first.sites is not None:
+            seed_penalty = float(first.penalty)
+        exact = res = _astar(pb, pop, first, **budget)
+        exact_expanded = exact.expanded
         if first is not None:
             res.expanded += first.expanded
             if first.deepest > res.deepest:
                 res.deepest, res.deepest_penalty = first.deepest, first.deepest_penalty
+        if res.sites is None and not exact.optimal:
+            # The budget ran out before any complete embedding: wider beams still find one fast
+            # (an unproved answer, flagged as such, beats an error after the budget).
+            for width in (4 * seed, 16 * seed, 64 * seed):
+                wide = _beam(pb, width)
+                res.expanded += wide.expanded
+                if wide.sites is not None:
+                    wide.optimal, wide.lower_bound, wide.expanded = False, exact.lower_bound, res.expanded
+                    res, fallback = wide, f"beam{width}"
+                    break
     if res.sites is None:
         if res.deepest <= 1:
             j = int(np.argmax(pb.hfloor)) if pb.C > 1 else 0
             best = 0.0
         else:
             j, best = res.deepest, res.deepest_penalty
+        ran_out = exact is not None and not exact.optimal
+        why = (
+            f" within the search budget ({exact.expanded} states, {exact.seconds:.2f} s; raise "
+            f"exact_max_expansions / exact_time_limit)" if ran_out else ""
+        )
         raise EmbeddingError(
-            f"no embedding fits the budget {pb.budget:g}: joint {pb.name(j)!r} could not be placed "
-            f"(best partial penalty {best:.4g})",
+            f"no embedding fits the budget {pb.budget:g}{why}: joint {pb.name(j)!r} could not be "
+            f"placed (best partial penalty {best:.4g})",
             joint=pb.name(j),
             best_penalty=float(best),
         )
@@ -736,6 +810,11 @@ def discrete_embed(
         beam_exhausted=bool(res.dropped > 0),
         dropped=int(res.dropped),
         fallback=fallback,
+        optimal=res.optimal,
+        lower_bound=float(res.lower_bound) if exact is not None else None,
+        seed_penalty=seed_penalty,
+        exact_expanded=exact_expanded,
+        exact_seconds=exact.seconds if exact is not None else 0.0,
         n_spheres=graph.n,
         candidates=tuple(len(c) for c in pb.cands),
     )
@@ -745,21 +824,25 @@ def discrete_embed(
     return emb
 
 
+@float64
 def best_embeddings(
-    graph, reduced, k: int = 10, weights=None, *, beam_width=None, hints=None, params=None, augment=None
-):
+    graph, reduced, k: int = 10, weights=None, *, beam_width=None, hints=None,
+    params: EmbeddingParams | None = None, augment=None,
+):  # fmt: skip
     """Up to ``k`` low-penalty complete embeddings: ``[(sites (C,), penalty), ...]`` ascending.
 
-    The complete embeddings of the layered beam's last layer (the first is
-    :func:`discrete_embed`'s answer with that beam; the others are the beam's runners-up, not a
-    certified k-best list). For weight learning: embeddings that beat a ground truth's
-    :func:`score_embedding` are margin violators. With ``augment`` (C, n) the beam is
+    The complete embeddings of a layered beam's last layer, of width ``max(k, beam_width)``
+    (``beam_width`` default ``params.beam_width``, or ``params.exact_seed_beam`` when that is 0):
+    the first is :func:`discrete_embed`'s answer with that beam; the others are the beam's
+    runners-up, not a certified k-best list. For weight learning: embeddings that beat a ground
+    truth's :func:`score_embedding` are margin violators. With ``augment`` (C, n) the beam is
     loss-augmented (see :func:`discrete_embed`) and the list is ordered by penalty minus
     augmentation; the penalties returned are the real ones.
     """
-    width = int(stage_params("embedding")["beam_width"] if beam_width is None else beam_width) or 16
+    p = default_options().embedding if params is None else params
+    width = int(p.beam_width if beam_width is None else beam_width) or int(p.exact_seed_beam)
     emb, final = discrete_embed(
-        graph, reduced, weights, beam_width=max(width, k), hints=hints, params=params, return_final=True,
+        graph, reduced, weights, beam_width=max(width, k), hints=hints, params=p, return_final=True,
         augment=augment,
     )
     if final is None:

@@ -8,6 +8,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from rigjax import deform
+from rigjax.geometry import rotation_about_axis
 
 # A 4-joint chain up the y axis with a side branch: 0 root, 1 above 0, 2 above 1, 3 to the side of 1.
 REST = np.array([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 2.0, 0.0], [1.0, 1.0, 0.0]])
@@ -199,3 +200,20 @@ def test_skinning_is_differentiable_in_the_pose():
     e[1, 0] = eps
     fd = (loss(a0 + e) - loss(a0 - e)) / (2 * eps)
     np.testing.assert_allclose(g[1, 0], fd, rtol=1e-5)
+
+
+def test_float64_whatever_the_global_flag():
+    """rigjax computes in float64 inside its functions even when the user runs JAX in float32, and
+    agrees with the numpy Rodrigues of rigjax.geometry."""
+    rng = np.random.default_rng(7)
+    aa = rng.normal(size=(5, 3))
+    v = rng.normal(size=(6, 3))
+    w = rng.dirichlet(np.ones(3), size=6)
+    with jax.enable_x64(False):
+        m = deform.axis_angle_to_matrix(aa)
+        tr, pos = deform.pose_bones(rng.normal(size=(4, 3)), REST, PARENTS)
+        out = deform.lbs(v, w, tr)
+    assert m.dtype == jnp.float64 and tr.dtype == jnp.float64 and out.dtype == jnp.float64
+    for a, r in zip(aa, np.asarray(m)):
+        n = np.linalg.norm(a)
+        np.testing.assert_allclose(r, rotation_about_axis(a / n, n), atol=1e-14)

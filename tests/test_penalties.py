@@ -4,6 +4,7 @@ kernel, compile caching, and the original's residual penalties on its own embedd
 
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ from conftest import require_shared
 
 from rigjax import penalties as P
 from rigjax import search
+from rigjax.geometry import next_pow2
 from rigjax.graph import graph_from_edges
 from rigjax.skeleton import load_skeleton, reduce_skeleton, skeleton_from_dict
 
@@ -524,19 +526,19 @@ def test_weights_are_an_argument_and_same_bucket_compiles_nothing():
     rng = np.random.default_rng(5)
     red = reduce_skeleton(load_skeleton("human"))
     g1, g2 = random_graph(rng, 40), random_graph(rng, 57)  # both pad to 64 spheres
-    assert P.bucket(g1.n, 32) == P.bucket(g2.n, 32)
+    assert next_pow2(g1.n, 32) == next_pow2(g2.n, 32)
     C = red.n_joints
     m = np.full((1, C), -1)
     m[0, 0] = 0
     cand = np.arange(16)[None]
     d1 = max(len(x) for x in g1.neighbours)
     d2 = max(len(x) for x in g2.neighbours)
-    assert P.bucket(d1, 16) == P.bucket(d2, 16)
+    assert next_pow2(d1, 16) == next_pow2(d2, 16)
     t1, _ = run_kernel(g1, red, [1], m, cand)
-    size = P.score_candidates._cache_size()
+    size = P.kernel_cache_size()
     t1b, _ = run_kernel(g1, red, [1], m, cand, weights=W * 0.5)
     run_kernel(g2, red, [1], m, cand)
-    assert P.score_candidates._cache_size() == size
+    assert P.kernel_cache_size() == size
     ok = t1[0] < 2
     np.testing.assert_allclose(t1b[0][ok], 0.5 * t1[0][ok], rtol=1e-12)
 
@@ -575,3 +577,18 @@ def test_residual_of_reference_embedding(name):
 @pytest.mark.parametrize("name", ["cheb", "Model2", "Model3", "Model4", "Model5", "Model6", "Model8"])
 def test_residual_of_reference_embedding_slow(name):
     test_residual_of_reference_embedding(name)
+
+
+def test_device_arrays_and_kernels_are_float64_without_the_global_flag():
+    rng = np.random.default_rng(9)
+    red = tiny_skeleton()
+    g = random_graph(rng, 20)
+    with jax.enable_x64(False):
+        ga, sa, pp = P.graph_arrays(g), P.skel_arrays(red), P.penalty_params()
+        m = np.full((1, red.n_joints), -1, np.int32)
+        m[0, 0] = 0
+        cand = np.arange(8, dtype=np.int32)[None]
+        total, basis = P.score_candidates(ga, sa, pp, W, np.ones(1, np.int32), m, cand)
+    assert ga.centres.dtype == jnp.float64 and sa.pos.dtype == jnp.float64 and pp.nomatch.dtype == jnp.float64
+    assert total.dtype == jnp.float64 and basis.dtype == jnp.float64
+    np.testing.assert_array_equal(np.asarray(total), run_kernel(g, red, [1], m, np.arange(8)[None])[0])

@@ -2,6 +2,7 @@
 formulas, the smoothing bound, the certified nearest-medial search, the solve (never worse, errors),
 implicit gradients against central differences, batching, and the dev reference meshes."""
 
+import dataclasses
 import math
 
 import equinox as eqx
@@ -13,9 +14,18 @@ from conftest import REFERENCE, require_shared
 
 from rigjax import RefinementError, Skeleton, load_skeleton
 from rigjax import refine as R
+from rigjax.field import build_distance_field
+from rigjax.mesh import load_mesh
+from rigjax.params import default_options
+from rigjax.spheres import medial_samples
 
 HUMAN = load_skeleton("human")
 W = np.array([15000.0, 0.25, 2.0, 1.0])
+REF = default_options().refine
+
+
+def ref_params(**kw):
+    return dataclasses.replace(REF, **kw)
 
 
 # ---- stand-in fields (pytrees with a JAX .sdf, the DistanceField protocol) -------------------------
@@ -137,8 +147,8 @@ def test_smoothing_bound_holds_and_is_small_away_from_switches():
         assert abs(e_s - e_h) <= bound + 1e-12
         assert per.shape == (4,) and np.all(per >= 0)
     # Temperatures 100x smaller: the bound (and the difference) shrink.
-    small = {k: getattr(R.refine_config(), k) / 100 for k in ("tau_distance", "tau_gate", "tau_ratio",
-                                                              "tau_angle", "tau_flip")}  # fmt: skip
+    small = ref_params(**{k: getattr(REF, k) / 100 for k in ("tau_distance", "tau_gate", "tau_ratio",
+                                                             "tau_angle", "tau_flip")})  # fmt: skip
     m = _human_in_capsule(1, noise=0.03)
     b_small, _ = R.smoothing_bound(m, *args, params=small)
     b_default, _ = R.smoothing_bound(m, *args)
@@ -148,11 +158,28 @@ def test_smoothing_bound_holds_and_is_small_away_from_switches():
     assert b_small < b_default
 
 
+def test_refine_params_change_the_energy():
+    """The RefineParams object is what the energy uses: the dead zone, the sample count and the
+    length floor each move the terms they enter (and only those)."""
+    field = _capsule()
+    medial = _capsule_medial(500)
+    m = _human_in_capsule(2, noise=0.03)
+    args = (m, HUMAN.scaled_positions, HUMAN.parents, HUMAN.symmetric, field, medial)
+    base = np.asarray(R.refinement_terms(*args, smooth=False))
+    np.testing.assert_array_equal(np.asarray(R.refinement_terms(*args, params=REF, smooth=False)), base)
+    no_dead = np.asarray(R.refinement_terms(*args, params=ref_params(dead_zone=0.0), smooth=False))
+    assert no_dead[0] > base[0] and np.array_equal(no_dead[1:], base[1:])
+    fewer = np.asarray(R.refinement_terms(*args, params=ref_params(samples_per_bone=5), smooth=False))
+    assert fewer[0] != base[0] and np.array_equal(fewer[1:], base[1:])
+    floor = np.asarray(R.refinement_terms(*args, params=ref_params(length_floor=10.0), smooth=False))
+    assert floor[1] >= 10.0 * (len(HUMAN.parents) - 1) - 1e-9 and floor[1] > base[1]
+
+
 def test_certified_candidates_give_the_exact_nearest():
     field = _capsule()
     medial = R.pad_medial(_capsule_medial(3000), k=1024)
     topo = R.topology(HUMAN.parents, HUMAN.symmetric)
-    cfg = R.refine_config()
+    cfg = REF
     child, parent, _, _ = topo.arrays()
     t = jnp.asarray(HUMAN.scaled_positions)
 
@@ -204,8 +231,9 @@ def test_refine_lowers_the_energy_and_reports():
     out2, rep2 = R.refine_embedding(out, HUMAN, field, medial)
     assert rep2["energy_final"] <= rep2["energy_initial"] <= rep["energy_final"] * (1 + 1e-9)
     # a solver stopped early still never ends above its start
-    _, rep3 = R.refine_embedding(j0, HUMAN, field, medial, params={"max_steps": 2, "max_rounds": 1})
+    _, rep3 = R.refine_embedding(j0, HUMAN, field, medial, params=ref_params(max_steps=2, max_rounds=1))
     assert rep3["energy_final"] <= rep3["energy_initial"]
+    assert rep3["steps"] < rep["steps"] and rep3["rounds"] <= 1
 
 
 class NanField(eqx.Module):
@@ -226,13 +254,13 @@ def test_nonfinite_and_bad_input_raise():
     with pytest.raises(RefinementError):
         R.refine_embedding(bad, HUMAN, field, medial)
     with pytest.raises(RefinementError):
-        R.refine_embedding(j0, HUMAN, NanField(jnp.array(1.0)), medial, params={"max_steps": 3})
+        R.refine_embedding(j0, HUMAN, NanField(jnp.array(1.0)), medial, params=ref_params(max_steps=3))
     with pytest.raises(ValueError):
         R.refine_embedding(j0[:5], HUMAN, field, medial)
     with pytest.raises(ValueError):
         R.refine_embedding(j0, HUMAN, field, medial, weights=[1.0, 2.0])
-    with pytest.raises(ValueError):
-        R.refine_config({"no_such_key": 1})
+    with pytest.raises(TypeError, match="RefineParams"):
+        R.refine_embedding(j0, HUMAN, field, medial, params={"max_steps": 3})
 
 
 # ---- differentiability -----------------------------------------------------------------------------
@@ -250,17 +278,17 @@ Y_SKELETON = Skeleton(
 )
 
 #: Parameters for smooth, well-posed problems: no dead zone, tight tolerances, small candidate sets.
-SMOOTH = {
-    "candidates": 16,
-    "group_candidates": 8,
-    "dead_zone": 0.0,
-    "final_rtol": 1e-13,
-    "final_atol": 1e-13,
-    "final_max_steps": 2000,
-    "rtol": 1e-10,
-    "atol": 1e-10,
-    "max_steps": 2000,
-}
+SMOOTH = ref_params(
+    candidates=16,
+    group_candidates=8,
+    dead_zone=0.0,
+    final_rtol=1e-13,
+    final_atol=1e-13,
+    final_max_steps=2000,
+    rtol=1e-10,
+    atol=1e-10,
+    max_steps=2000,
+)
 
 
 def _blob_problem(seed=0, n_medial=64):
@@ -314,7 +342,7 @@ def test_batch_equals_one_by_one():
     out, reps = R.refine_batch([p[1] for p in problems], Y_SKELETON, [p[0] for p in problems],
                                [p[2] for p in problems], params=SMOOTH)  # fmt: skip
     assert out.shape == (3, 4, 3) and len(reps) == 3
-    same_bucket = dict(SMOOTH, medial_bucket=512)  # one compile for the three single calls
+    same_bucket = dataclasses.replace(SMOOTH, medial_bucket=512)  # one compile for the three single calls
     for i, (field, j0, medial) in enumerate(problems):
         single, rep = R.refine_embedding(j0, Y_SKELETON, field, medial, params=same_bucket)
         np.testing.assert_allclose(out[i], single, atol=1e-8)
@@ -326,16 +354,12 @@ def test_batch_equals_one_by_one():
 
 
 def _reference_case(name):
-    field_mod = pytest.importorskip("rigjax.field")
-    spheres_mod = pytest.importorskip("rigjax.spheres")
-    from rigjax.mesh import load_mesh
-
     folder = "pinocchio_demo" if name in ("test", "cheb") else "cosmic_blobs"
     path = require_shared("corpus", folder, f"{name}.obj")
     require_shared("reference", "pinocchio", f"{name}_refined_normalized.txt")
     mesh = load_mesh(path)
-    field = field_mod.build_distance_field(mesh)
-    medial = spheres_mod.medial_samples(field).centres
+    field = build_distance_field(mesh)
+    medial = medial_samples(field).centres
     lines = (REFERENCE / f"{name}_discrete.txt").read_text().splitlines()
     j0 = np.array([[float(v) for v in ln.split()[2:5]] for ln in lines if ln.startswith("f ")])
     ref = np.loadtxt(REFERENCE / f"{name}_refined_normalized.txt")
@@ -378,7 +402,7 @@ def test_reference_batch_equals_one_by_one():
     cases = [_reference_case(n) for n in ("test", "Model8")]
     out, reps = R.refine_batch([c[2] for c in cases], HUMAN, [c[0] for c in cases], [c[1] for c in cases])
     for i, c in enumerate(cases):
-        single, rep = R.refine_embedding(c[2], HUMAN, c[0], c[1], params={"medial_bucket": 16384})
+        single, rep = R.refine_embedding(c[2], HUMAN, c[0], c[1], params=ref_params(medial_bucket=16384))
         assert np.abs(out[i] - single).max() <= 5e-3
         assert reps[i]["energy_final"] == pytest.approx(rep["energy_final"], rel=1e-3)
         assert reps[i]["certified"] and np.median(np.linalg.norm(out[i] - c[3], axis=1)) <= 0.015

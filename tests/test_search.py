@@ -2,6 +2,7 @@
 admissibility of the heuristic, beam vs exact, hints, failures, and the original's embeddings on
 the dev reference meshes."""
 
+import dataclasses
 import itertools
 
 import jax.numpy as jnp
@@ -14,9 +15,15 @@ from rigjax import penalties as P
 from rigjax import search
 from rigjax.errors import EmbeddingError, SkeletonError
 from rigjax.graph import graph_from_edges
+from rigjax.params import default_options
 from rigjax.skeleton import load_skeleton, reduce_skeleton
 
 HUMAN = reduce_skeleton(load_skeleton("human"))
+EMB = default_options().embedding
+
+
+def emb_params(**kw):
+    return dataclasses.replace(EMB, **kw)
 
 
 def reference(name):
@@ -170,7 +177,7 @@ def exhaustive(graph, red, cands, weights=W):
     return best, arg, total[feasible], assign, per
 
 
-PARAMS_SMALL = {"fat_count": 6}
+PARAMS_SMALL = emb_params(fat_count=6)
 
 
 def small_problem(seed):
@@ -186,12 +193,15 @@ def test_exact_search_equals_exhaustive_enumeration(seed):
     cands = search.candidate_sites(g, red, PARAMS_SMALL)
     best, args, feasible, _, _ = exhaustive(g, red, cands)
     assert best is not None and len(feasible) > 10  # a non-trivial problem
-    for params in (
-        dict(PARAMS_SMALL),  # default exact: seed beam + best-first branch and bound
-        dict(PARAMS_SMALL, exact_seed_beam=0, pop_batch=1),  # plain best-first A*
-        dict(PARAMS_SMALL, exact_seed_beam=0, pop_batch=7, kernel_chunk=64, state_pad=8),
+    for params, width in (
+        (PARAMS_SMALL, None),  # the default: seed beam + best-first branch and bound with a budget
+        (PARAMS_SMALL, 0),
+        (dataclasses.replace(PARAMS_SMALL, exact_seed_beam=0, pop_batch=1), 0),  # plain best-first A*
+        (dataclasses.replace(PARAMS_SMALL, exact_seed_beam=0, pop_batch=7, kernel_chunk=64, state_pad=8), 0),
     ):
-        e = search.discrete_embed(g, red, beam_width=0, params=params)
+        e = search.discrete_embed(g, red, beam_width=width, params=params)
+        assert e.report["optimal"] is True and e.report["beam_width"] == 0
+        assert e.report["lower_bound"] == pytest.approx(e.penalty, rel=1e-12)
         assert e.penalty == pytest.approx(best, rel=1e-12, abs=1e-15)
         assert any(np.array_equal(e.sites, a) for a in args)
         total, basis = search.score_embedding(g, red, e.sites)
@@ -200,8 +210,64 @@ def test_exact_search_equals_exhaustive_enumeration(seed):
     # A beam wide enough to keep every state is exhaustive too; a narrow one is never better.
     wide = search.discrete_embed(g, red, beam_width=10**6, params=PARAMS_SMALL)
     assert wide.penalty == pytest.approx(best, rel=1e-12) and not wide.report["beam_exhausted"]
+    assert wide.report["optimal"] is True  # nothing dropped: exhaustive
     narrow = search.discrete_embed(g, red, beam_width=1, params=PARAMS_SMALL)
-    assert narrow.penalty >= best - 1e-15
+    assert narrow.penalty >= best - 1e-15 and narrow.report["optimal"] is None
+
+
+@pytest.mark.parametrize("seed", [0, 2])
+def test_out_of_budget_returns_a_valid_embedding_not_proved(seed):
+    """A budget too small for the proof: the best found (the seed beam's, or better) comes back,
+    ``optimal`` False, with a lower bound below the true optimum."""
+    g, red = small_problem(seed)
+    best, *_ = exhaustive(g, red, search.candidate_sites(g, red, PARAMS_SMALL))
+    for params in (
+        dataclasses.replace(PARAMS_SMALL, exact_seed_beam=1, exact_time_limit=1e-12),
+        dataclasses.replace(PARAMS_SMALL, exact_seed_beam=1, pop_batch=1, exact_max_expansions=1),
+    ):
+        e = search.discrete_embed(g, red, params=params)
+        assert e.report["optimal"] is False
+        assert e.report["lower_bound"] <= best + 1e-12 and e.penalty >= best - 1e-12
+        total, basis = search.score_embedding(g, red, e.sites)
+        assert total == pytest.approx(e.penalty, rel=1e-12) and total < EMB.budget
+        assert e.joints.shape == (red.full.n_joints, 3) and np.all(np.isfinite(e.joints))
+    # enough budget: proved, the exhaustive minimum
+    e = search.discrete_embed(g, red, params=dataclasses.replace(PARAMS_SMALL, exact_seed_beam=1))
+    assert e.report["optimal"] is True and e.penalty == pytest.approx(best, rel=1e-12, abs=1e-15)
+    # no incumbent and no budget: nothing found, the error says why
+    with pytest.raises(EmbeddingError, match="search budget"):
+        search.discrete_embed(
+            g, red, params=dataclasses.replace(PARAMS_SMALL, exact_seed_beam=0, exact_time_limit=1e-12)
+        )
+
+
+def test_embedding_params_change_the_result():
+    """The parameter object is what the search uses: candidates (fat_count), the budget, the
+    rejection value and the play factor of DistPF."""
+    g, red = small_problem(0)
+    default = search.discrete_embed(g, red, params=PARAMS_SMALL)
+    cands6 = search.candidate_sites(g, red, PARAMS_SMALL)
+    cands3 = search.candidate_sites(g, red, dataclasses.replace(PARAMS_SMALL, fat_count=3))
+    fat = [c for c in range(red.n_joints) if red.c_fat[c]]
+    assert fat and all(len(cands3[c]) == 3 < len(cands6[c]) for c in fat)
+    with pytest.raises(EmbeddingError):
+        search.discrete_embed(g, red, params=dataclasses.replace(PARAMS_SMALL, budget=default.penalty * 0.99))
+    # a rejected joint costs reject_value, whatever it is; the others are unchanged
+    wrong = default.sites.copy()
+    wrong[1:] = wrong[0]  # every joint on the root's sphere: zero-length bones
+
+    def per_joint(params):
+        return search._score_sites(search._Problem(g, red, params=params, cands=()), wrong)[2]
+
+    p2, p5 = per_joint(PARAMS_SMALL), per_joint(dataclasses.replace(PARAMS_SMALL, reject_value=5.0))
+    rejected = p2 == 2.0
+    assert rejected.any()
+    np.testing.assert_array_equal(p5[rejected], 5.0)
+    np.testing.assert_array_equal(p5[~rejected], p2[~rejected])
+    t0, b0 = search.score_embedding(g, red, default.sites, params=PARAMS_SMALL)
+    t1, b1 = search.score_embedding(g, red, default.sites, params=dataclasses.replace(PARAMS_SMALL,
+                                                                                      dist_play_factor=0.0))
+    assert b1[0] >= b0[0] and (b1[0] > b0[0] or b0[0] == 0)
 
 
 def test_best_embeddings_wide_beam_is_the_exhaustive_k_best():
@@ -223,7 +289,7 @@ def test_exact_search_on_random_graphs_agrees_on_failure_and_success():
     outcomes = set()
     for seed in range(6):
         g = random_graph(np.random.default_rng(100 + seed), 9, extra=0.8)
-        params = {"fat_count": 5}
+        params = emb_params(fat_count=5)
         cands = search.candidate_sites(g, red, params)
         if any(len(c) == 0 for c in cands):
             continue
@@ -265,10 +331,10 @@ def test_heuristic_is_admissible(seed):
 def test_other_builtin_skeletons_embed_into_their_own_stick_figure(name):
     red = reduce_skeleton(load_skeleton(name))
     g = stick_graph(np.random.default_rng(4), red, per_bone=2, jitter=0.005, extra=0)
-    e = search.discrete_embed(g, red)
-    exact = search.discrete_embed(g, red, beam_width=0)
+    e = search.discrete_embed(g, red, beam_width=16)
+    exact = search.discrete_embed(g, red)
     assert e.joints.shape == (red.full.n_joints, 3) and e.penalty < 1
-    assert exact.penalty <= e.penalty + 1e-12
+    assert exact.penalty <= e.penalty + 1e-12 and exact.report["optimal"] is True
     assert search.score_embedding(g, red, exact.sites)[0] == pytest.approx(exact.penalty, rel=1e-12)
 
 
@@ -351,24 +417,26 @@ def check_reference(name, beam_width=None):
 
 
 @pytest.mark.parametrize("name", ["test", "Model1", "Model7"])
-def test_reference_mesh_default_beam(name):
-    e, sites = check_reference(name)
+def test_reference_mesh_beam16(name):
+    e, sites = check_reference(name, beam_width=16)
     np.testing.assert_array_equal(e.sites, sites)
     assert e.report["beam_width"] == 16
 
 
-def test_reference_mesh_exact():
-    e, sites = check_reference("Model7", beam_width=0)
+def test_reference_mesh_default_is_the_proved_optimum():
+    e, sites = check_reference("Model7")
     np.testing.assert_array_equal(e.sites, sites)
+    assert e.report["beam_width"] == 0 and e.report["optimal"] is True
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["cheb", "Model2", "Model3", "Model4", "Model5", "Model6", "Model8"])
 def test_reference_mesh_slow(name):
-    e, sites = check_reference(name)
+    e, sites = check_reference(name, beam_width=16)
     np.testing.assert_array_equal(e.sites, sites)
-    e0, _ = check_reference(name, beam_width=0)
+    e0, _ = check_reference(name)
     np.testing.assert_array_equal(e0.sites, e.sites)
+    assert e0.report["optimal"] is True
 
 
 def test_loss_augmented_beam_steers_to_the_augmented_embedding():
