@@ -47,25 +47,3 @@ def splits() -> dict[str, Any]:
     """The dev/test split of ``configs/splits.toml``."""
     return read_toml(packaged("splits.toml"))
 
-
-# --- transitional shims (removed once every module takes its parameter object) -----------------
-CONFIG_DIR = None  # set below
-
-
-def stage_params(stage: str, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    from .params import as_dict, default_options
-
-    params = as_dict(getattr(default_options(), stage))
-    if overrides and stage in overrides:
-        params.update(overrides[stage])
-    return params
-
-
-def penalty_weights(path: str | Path | None = None) -> dict[str, Any]:
-    from .params import load_options
-
-    w = load_options(path).weights
-    return {"discrete": list(w.discrete), "refine": list(w.refine)}
-
-
-CONFIG_DIR = config_dir()

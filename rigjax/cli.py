@@ -173,7 +173,9 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("rig_dir", help="a folder written by 'rigjax rig'")
     a.add_argument("motion", help="Pinocchio motion .txt or .bvh")
     a.add_argument("--out", required=True, help="FILE.glb or FILE.gif")
-    a.add_argument("--frames", type=_positive_int, default=None, help="number of frames to use (default: all)")
+    a.add_argument(
+        "--frames", type=_positive_int, default=None, help="number of frames to use (default: all)"
+    )
     a.set_defaults(func=_cmd_animate)
 
     d = sub.add_parser("demo", help="rig and animate a built-in procedural character (no downloads)")

@@ -94,7 +94,9 @@ class Rig:
         try:
             P = np.asarray(pose, dtype=np.float64)
         except (TypeError, ValueError):
-            raise RigError(f"pose must be an array of per-joint rotations, got {type(pose).__name__}") from None
+            raise RigError(
+                f"pose must be an array of per-joint rotations, got {type(pose).__name__}"
+            ) from None
         ok = (P.ndim >= 2 and P.shape[-2:] == (J, 3)) or (P.ndim >= 2 and P.shape[-2:] == (J, 4)) or (
             P.ndim >= 3 and P.shape[-3:] == (J, 3, 3)
         )
@@ -240,7 +242,8 @@ def as_mesh(mesh, params=None) -> Mesh:
         return load_mesh(mesh, params=params)
     if hasattr(mesh, "vertices") and hasattr(mesh, "faces") and not isinstance(mesh, np.ndarray):
         return mesh_from_arrays(
-            np.asarray(mesh.vertices), np.asarray(mesh.faces), source=f"<{type(mesh).__name__}>", params=params
+            np.asarray(mesh.vertices), np.asarray(mesh.faces), source=f"<{type(mesh).__name__}>",
+            params=params,
         )
     if isinstance(mesh, tuple | list) and len(mesh) == 2:
         return mesh_from_arrays(mesh[0], mesh[1], params=params)

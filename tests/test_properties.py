@@ -94,7 +94,10 @@ _names = st.sampled_from(["root", "a", "b", "c", "lleg", "rleg", ""])
 @given(
     st.lists(
         st.fixed_dictionaries(
-            {"name": _names, "position": st.lists(st.one_of(st.floats(-2, 2), st.just(math.nan)), min_size=0, max_size=4)},
+            {
+                "name": _names,
+                "position": st.lists(st.one_of(st.floats(-2, 2), st.just(math.nan)), min_size=0, max_size=4),
+            },
             optional={"parent": _names},
         ),
         min_size=0, max_size=5,
