@@ -26,26 +26,38 @@ def _start() -> None:
 def _cmd_rig(args) -> int:
     _start()
     from .io.pinocchio import read_skeleton_out
-    from .pipeline import rig
+    from .params import default_options
+    from .pipeline import check_output_folder, rig
     from .skeleton import load_skeleton
 
+    check_output_folder(args.out)  # before any work: a bad --out is a one-line error at once
+    skeleton = args.skeleton
     joints = None
     if args.joints:
         joints, parents = read_skeleton_out(args.joints)
-        skel = load_skeleton(args.skeleton)
-        if tuple(int(p) for p in parents) != tuple(skel.parents):
+        names = default_options().template.candidates if skeleton == "auto" else [skeleton]
+        fits = [s for s in map(load_skeleton, names) if tuple(int(p) for p in parents) == tuple(s.parents)]
+        if not fits:
             raise RigError(
-                f"{args.joints}: {len(parents)} joints with other parents than the skeleton "
-                f"{skel.name!r} ({skel.n_joints} joints): pass the --skeleton it was made for"
+                f"{args.joints}: {len(parents)} joints whose parents match no skeleton of "
+                f"{', '.join(names)}: pass the --skeleton it was made for"
             )
+        skeleton = fits[0] if skeleton == "auto" else skeleton
     r = rig(
-        args.mesh, args.skeleton, config=args.config, joints=joints, hints=_parse_hints(args.hint),
-        beam_width=args.beam_width, rotate=_parse_rotate(args.rotate), verbose=not args.quiet,
+        args.mesh, skeleton, config=args.config, joints=joints, hints=_parse_hints(args.hint),
+        beam_width=args.beam_width, rotate=_parse_rotate(args.rotate), up=args.up, forward=args.forward,
+        verbose=not args.quiet,
     )
     out = r.save(args.out)
+    v = r.report.get("verdict", {})
+    if v.get("status") == "doubtful":
+        print(f"rigjax rig: warning: doubtful rig: {'; '.join(v['reasons'])}", file=sys.stderr)
     if not args.quiet:
-        print(f"rigged {args.mesh} in {r.report['timings']['total']:.2f} s -> {out}/", file=sys.stderr)
-    return 0
+        print(
+            f"rigged {args.mesh} as {r.skeleton.name} in {r.report['timings']['total']:.2f} s -> {out}/",
+            file=sys.stderr,
+        )
+    return 3 if args.strict and v.get("status") == "doubtful" else 0
 
 
 def _parse_hints(items: list[str] | None) -> dict | None:
@@ -66,29 +78,16 @@ def _parse_hints(items: list[str] | None) -> dict | None:
 
 
 def _parse_rotate(values: list[str] | None):
-    """``--rotate`` flags, applied in order: ``AXIS,DEG`` (axis x, y or z) or ``X,Y,Z,DEG`` (any
-    axis) -> [("y", -90.0), ((0, 1, 1), 180.0)]."""
+    """``--rotate`` flags, applied in order: ``AXIS,DEG`` (x, y, z, -y ...) or ``X,Y,Z,DEG`` (any
+    axis) -> one (3, 3) rotation, or None."""
     if not values:
         return None
-    out = []
-    for value in values:
-        parts = [v.strip() for v in value.split(",")]
-        try:
-            if len(parts) == 2 and parts[0].lower() in ("x", "y", "z"):
-                out.append((parts[0].lower(), float(parts[1])))
-            elif len(parts) == 4:
-                axis = tuple(float(v) for v in parts[:3])
-                if not any(axis):
-                    raise ValueError
-                out.append((axis, float(parts[3])))
-            else:
-                raise ValueError
-        except ValueError:
-            raise RigError(
-                f"--rotate {value!r}: expected AXIS,DEGREES (x, y or z) or X,Y,Z,DEGREES, such as y,-90 "
-                "or 0,1,1,180"
-            ) from None
-    return out
+    from .orient import parse_rotation  # imports JAX: only once a command runs
+
+    try:
+        return parse_rotation(values)
+    except ValueError as e:
+        raise RigError(f"--rotate: {e}") from None
 
 
 def _positive_int(text: str) -> int:
@@ -124,7 +123,9 @@ def _cmd_animate(args) -> int:
 def _cmd_demo(args) -> int:
     _start()
     from .demo import run_demo
+    from .pipeline import check_output_folder
 
+    check_output_folder(args.out)
     run_demo(Path(args.out), kind=args.kind, verbose=not args.quiet)
     return 0
 
@@ -150,7 +151,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("rig", help="rig a mesh: skeleton.out, attachment.out, rig.glb, report.json")
     r.add_argument("mesh", help="mesh file (.obj .off .ply .stl .glb .gltf)")
-    r.add_argument("--skeleton", default="human", help="human|quadruped|horse|centaur or a template .toml")
+    r.add_argument(
+        "--skeleton", default="auto",
+        help="auto (default: the best built-in template) | human | quadruped | horse | centaur "
+        "| a template .toml",
+    )
     r.add_argument("--out", default="rigjax-out", help="output folder (default: rigjax-out)")
     r.add_argument("--config", help="TOML with penalty weights and stage overrides")
     r.add_argument("--joints", help="skeleton.out with joint positions: skip embedding and refinement")
@@ -165,6 +170,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--hint", action="append", metavar="NAME=X,Y,Z[,R]",
         help="pin a joint near a point (input coordinates), optionally within radius R; repeatable",
+    )
+    r.add_argument("--up", metavar="AXIS", help="the character's up axis (+x -x +y -y +z -z); default: found")
+    r.add_argument("--forward", metavar="AXIS", help="the direction the character faces; default: found")
+    r.add_argument(
+        "--strict", action="store_true",
+        help="exit with status 3 when the rig is doubtful (files are still written)",
     )
     r.add_argument("-q", "--quiet", action="store_true", help="no stage timings on stderr")
     r.set_defaults(func=_cmd_rig)

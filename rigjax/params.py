@@ -33,7 +33,8 @@ from .errors import ConfigError
 __all__ = [
     "NormalizeParams", "SkeletonParams", "FieldParams", "MedialParams", "SpheresParams",
     "EmbeddingParams", "RefineParams", "SkinParams", "ProceduralParams", "MotionParams",
-    "EvalParams", "GltfParams", "PreviewParams", "DemoParams", "Weights", "Options",
+    "EvalParams", "GltfParams", "PreviewParams", "DemoParams", "OrientParams", "TemplateParams",
+    "VerdictParams", "Weights", "Options",
     "default_options", "load_options", "DISCRETE_NAMES", "REFINE_NAMES",
 ]
 
@@ -82,6 +83,9 @@ class SpheresParams:
     max_spheres: int = _c(ge=1, le=20000)
     graph_samples: int = _c(ge=2, le=10000)
     graph_depth_fraction: float = _c(ge=0, le=1)
+    bridge_radius_factor: float = _c(ge=1, le=4)
+    bridge_gap: float = _c(ge=0, le=0.5)
+    drop_component_fraction: float = _c(ge=0, le=1)
 
 
 @dataclass(frozen=True)
@@ -213,6 +217,50 @@ class DemoParams:
 
 
 @dataclass(frozen=True)
+class OrientParams:
+    """Orientation search (:mod:`rigjax.orient`).
+
+    yaw_degrees : extra yaws tried about the chosen up axis (for the best axis frame and its
+        180-degree partner). beam_width : beam of each frame's screening search (no exact fallback).
+    human_cues / fourleg_cues : front/back cue name -> scale (a cue difference d votes tanh(d / scale);
+        ``penalty`` is the partner frame's discrete penalty minus this frame's). Chosen on dev.
+    """
+
+    yaw_degrees: tuple[float, ...] = _c(ge=-180, le=180)
+    beam_width: int = _c(ge=1, le=4096)
+    human_cues: types.MappingProxyType = _c(gt=0)
+    fourleg_cues: types.MappingProxyType = _c(gt=0)
+
+
+@dataclass(frozen=True)
+class TemplateParams:
+    """``skeleton="auto"`` (:mod:`rigjax.template_select`): the built-in templates tried, each
+    template's median right-rig penalty, and whether scores are normalised by it."""
+
+    candidates: tuple[str, ...] = _c()
+    typical_penalty: types.MappingProxyType = _c(gt=0)
+    min_penalty: float = _c(ge=0)
+    normalize: bool = _c()
+
+
+@dataclass(frozen=True)
+class VerdictParams:
+    """Thresholds of the rig verdict (:mod:`rigjax.verdict`), chosen on dev."""
+
+    max_penalty: float = _c(gt=0)
+    max_penalty_ratio: float = _c(gt=0)
+    max_basis: types.MappingProxyType = _c(ge=0)
+    min_span: float = _c(ge=0, le=1)
+    max_outside: float = _c(ge=0, le=1)
+    max_midline_cross: float = _c(ge=0)
+    max_asymmetry: float = _c(ge=0)
+    min_front_score: float = _c()
+    min_axis_gap: float = _c()
+    min_template_gap: float = _c()
+    not_exact_is_doubtful: bool = _c()
+
+
+@dataclass(frozen=True)
 class Weights:
     """Penalty weights: ``discrete`` (9,) in :data:`DISCRETE_NAMES` order, ``refine`` (4,) in
     :data:`REFINE_NAMES` order; finite and non-negative."""
@@ -226,7 +274,7 @@ _STAGES: dict[str, type] = {
     "medial": MedialParams, "spheres": SpheresParams, "embedding": EmbeddingParams,
     "refine": RefineParams, "skin": SkinParams, "procedural": ProceduralParams,
     "motion": MotionParams, "eval": EvalParams, "gltf": GltfParams, "preview": PreviewParams,
-    "demo": DemoParams,
+    "demo": DemoParams, "orient": OrientParams, "template": TemplateParams, "verdict": VerdictParams,
 }
 
 
@@ -248,6 +296,9 @@ class Options:
     gltf: GltfParams
     preview: PreviewParams
     demo: DemoParams
+    orient: OrientParams
+    template: TemplateParams
+    verdict: VerdictParams
     weights: Weights
     source: str = "defaults"
 
@@ -307,6 +358,10 @@ def _value(tp, value, meta, where: str, default=None):
         return x
     if typing.get_origin(tp) is tuple:
         (inner, _) = typing.get_args(tp)
+        if inner is str:
+            if not isinstance(value, list | tuple) or not all(isinstance(v, str) for v in value):
+                raise ConfigError(f"{where} must be a list of strings, got {value!r}")
+            return tuple(value)
         if not isinstance(value, list | tuple):
             raise ConfigError(f"{where} must be a list of numbers, got {value!r}")
         n = meta.get("length")

@@ -6,6 +6,7 @@ The only module that knows the order of the stages. Each stage's time goes to st
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -26,12 +27,15 @@ from .geometry import rotation_about_axis
 from .io import gltf, pinocchio
 from .mesh import Mesh, load_mesh, mesh_from_arrays
 from .motion import load_motion
-from .params import Options, load_options
+from .orient import frame_check, frame_rotation, orient
+from .params import EmbeddingParams, Options, load_options
 from .refine import refine_embedding
 from .search import discrete_embed
 from .skeleton import Skeleton, load_skeleton, reduce_skeleton
 from .skin import bone_heat
 from .spheres import discretize
+from .template_select import rank_templates
+from .verdict import rig_signals, verdict
 
 
 @dataclass(frozen=True, eq=False)
@@ -253,11 +257,37 @@ def as_mesh(mesh, params=None) -> Mesh:
     )
 
 
+def check_output_folder(out: str | Path) -> Path:
+    """Raise :class:`RigError` at once if a rig cannot be saved to ``out`` (a file, a folder under a
+    file, or no write access to the nearest existing folder); creates nothing."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise RigError(f"{out}: the output exists and is not a folder")
+    probe = out
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        raise RigError(f"{out}: cannot create the output folder ({probe} is a file)")
+    # The rig is written to a temporary folder beside ``out`` (see Rig.save).
+    where = out.resolve().parent if out.exists() else probe
+    if not os.access(where, os.W_OK | os.X_OK):
+        raise RigError(f"{out}: cannot write the output folder (no write access to {where})")
+    return out
+
+
+#: Beam widths above this would allocate beyond any machine (the configuration's own bound).
+_MAX_BEAM = next(f for f in dataclasses.fields(EmbeddingParams) if f.name == "beam_width").metadata["le"]
+
+
 def _check_beam_width(beam_width):
     if beam_width is None:
         return None
     if isinstance(beam_width, bool) or not isinstance(beam_width, int | np.integer) or beam_width < 0:
         raise RigError(f"beam_width must be an integer >= 0 (0 = exact search), got {beam_width!r}")
+    if beam_width > _MAX_BEAM:
+        raise RigError(f"beam_width must be at most {_MAX_BEAM}, got {beam_width}")
     return int(beam_width)
 
 
@@ -289,7 +319,7 @@ def _check_hints(hints) -> dict | None:
 @float64
 def rig(
     mesh,
-    skeleton: str | Path | Skeleton = "human",
+    skeleton: str | Path | Skeleton = "auto",
     *,
     config: str | Path | Options | None = None,
     joints: np.ndarray | None = None,
@@ -297,6 +327,8 @@ def rig(
     beam_width: int | None = None,
     refine: bool = True,
     rotate=None,
+    up: str | None = None,
+    forward: str | None = None,
     verbose: bool = False,
 ) -> Rig:
     """Rig a character.
@@ -304,61 +336,79 @@ def rig(
     Parameters
     ----------
     mesh : a mesh file path, a :class:`Mesh`, a ``(vertices, faces)`` pair or a ``trimesh.Trimesh``.
-    skeleton : ``"human" | "quadruped" | "horse" | "centaur"``, a template TOML path, or a Skeleton.
+    skeleton : ``"auto"`` (default: the best of ``[template] candidates``, compared fairly),
+        ``"human" | "quadruped" | "horse" | "centaur"``, a template TOML path, or a Skeleton.
     config : a TOML path with ``[discrete]`` / ``[refine]`` weights and stage overrides, or an
         :class:`~rigjax.params.Options` (e.g. ``rigjax.default_options()`` with a section replaced).
     joints : optional (J, 3) joint positions in input coordinates: skips embedding and
         refinement and skins with them (Pinocchio's ``-skel ... -nofit``).
     hints : optional ``{joint name: (x, y, z) | ((x, y, z), radius)}`` in input coordinates.
-    beam_width : beam of the discrete search (``0`` = exact); default from the options.
+    beam_width : beam of the discrete search (``0`` = exact within a budget, the default).
     refine : run the continuous refinement (default True).
-    rotate : optional rotation applied to the mesh before rigging, like Pinocchio's ``-rot``, for a
-        character that does not stand y-up facing +z: a (3, 3) matrix R (rigs ``V @ R.T``),
+    rotate : a rotation applied to the mesh before rigging: a (3, 3) matrix R (rigs ``V @ R.T``),
         ``(axis, degrees)`` with axis ``"x" | "y" | "z"`` or a 3-vector, or a list of these applied
-        in order. The rig is given back in the mesh's own frame.
-    verbose : print stage timings on stderr.
+        in order. ``up`` / ``forward`` (``"+z"``, ``"-x"``, ...) name the character's frame instead
+        (applied before ``rotate``). With none of the three the frame is found automatically
+        (``report["orientation"]``). The rig is given back in the mesh's own frame.
+    verbose : print stage timings (and a doubtful verdict) on stderr.
+
+    Every rig carries ``report["verdict"] = {"status": "ok" | "doubtful", "reasons": [...]}``.
     """
     stages = _Stages(verbose)
     # The cheap inputs are checked before the mesh is read.
     opts = resolve_options(config)
     beam_width = _check_beam_width(beam_width)
     hints = _check_hints(hints)
-    R = rotation_matrix(rotate)
-    skel = load_skeleton(skeleton, params=opts.skeleton)
+    R_user = _frame(rotate, up, forward)
+    auto_template = isinstance(skeleton, str) and skeleton == "auto"
+    if auto_template:
+        templates = [load_skeleton(t, params=opts.skeleton) for t in opts.template.candidates]
+    else:
+        templates = [load_skeleton(skeleton, params=opts.skeleton)]
+    for name in hints or {}:
+        if not any(name in t.names for t in templates):
+            known = ", ".join(templates[0].names)
+            raise RigError(f"hint for unknown joint {name!r} (joints of {templates[0].name}: {known})")
     if mesh is None:
         raise RigError("mesh is None: give a file path, a rigjax.Mesh or (vertices, faces)")
     m = stages.run("load", as_mesh, mesh, opts.normalize) if not isinstance(mesh, Mesh) else mesh
     report: dict[str, Any] = {
         "source": str(Path(m.source).resolve()) if Path(m.source).is_file() else m.source,
-        "skeleton": skel.name,
-        "skeleton_spec": skel.name if isinstance(skeleton, Skeleton) else str(skeleton),
+        "skeleton": None,
+        "skeleton_spec": skeleton.name if isinstance(skeleton, Skeleton) else str(skeleton),
         "mesh": dict(m.diagnostics),
         "weights": {"discrete": list(opts.weights.discrete), "refine": list(opts.weights.refine)},
         "config": opts.source,
     }
     if joints is not None:
-        try:
-            J = np.asarray(joints, dtype=np.float64)
-        except (TypeError, ValueError):
-            J = np.zeros(0)
-        if J.shape != (skel.n_joints, 3) or not np.all(np.isfinite(J)):
-            raise RigError(
-                f"given joints must be {skel.n_joints} finite 3D points for skeleton {skel.name!r}, "
-                f"got shape {J.shape}"
-            )
+        skel = _template_for_joints(templates, joints, auto_template)
+        report["skeleton"] = skel.name
+        J = np.asarray(joints, dtype=np.float64)
         joints_n = m.to_normalized(J)
         field_ = None
         work = m
+        report["verdict"] = {"status": "ok", "reasons": [], "note": "joints given: nothing was searched"}
     else:
-        work = m
+        skel, R, work, disc, choice = _choose_frame_and_template(
+            m, templates, auto_template, R_user, opts, hints, stages, report
+        )
+        report["skeleton"] = skel.name
         if R is not None:
-            work = mesh_from_arrays(m.input_vertices @ R.T, m.faces, source=m.source, params=opts.normalize)
+            if work is None:  # the mesh moved: discretize it again in its new frame
+                work = mesh_from_arrays(
+                    m.input_vertices @ R.T, m.faces, source=m.source, params=opts.normalize
+                )
             if work.n_vertices != m.n_vertices or len(work.faces) != len(m.faces):
                 raise RigError(f"{m.source}: the rotated mesh does not keep its vertices")
             report["rotation"] = R
             if hints:
                 hints = {k: _map_hint(v, lambda p: p @ R.T) for k, v in hints.items()}
-        joints_n, field_ = _embed(work, skel, opts, hints, beam_width, refine, stages, report)
+        joints_n, field_, emb, disc = _embed(
+            work, skel, opts, hints, beam_width, refine, stages, report, disc
+        )
+        report["verdict"] = stages.run(
+            "verdict", _verdict, work, skel, disc, emb, choice, opts, hints
+        )
     w, skin_report = stages.run(
         "attach", bone_heat, work, joints_n, skel.parents, field=field_, params=opts.skin
     )
@@ -371,7 +421,148 @@ def rig(
     joints_in = work.to_input(joints_n)
     if work is not m:
         joints_in = joints_in @ report["rotation"]  # back to the mesh's own frame
+    if verbose and report["verdict"]["status"] != "ok":
+        reasons = "; ".join(report["verdict"]["reasons"])
+        print(f"[rigjax] doubtful rig: {reasons}", file=sys.stderr, flush=True)
     return Rig(m, skel, joints_in, w, report, opts)
+
+
+def _frame(rotate, up, forward) -> np.ndarray | None:
+    """The user's frame: ``frame_rotation(up, forward)`` then ``rotate``; None when none is given."""
+    R = rotation_matrix(rotate)
+    if up is None and forward is None:
+        return R
+    try:
+        F = frame_rotation(up or "+y", forward or "+z")
+    except ValueError as e:
+        raise RigError(str(e)) from None
+    return F if R is None else R @ F
+
+
+def _template_for_joints(templates: list[Skeleton], joints, auto: bool) -> Skeleton:
+    try:
+        J = np.asarray(joints, dtype=np.float64)
+    except (TypeError, ValueError):
+        J = np.zeros(0)
+    fits = [t for t in templates if J.shape == (t.n_joints, 3)]
+    if not fits or not np.all(np.isfinite(J)):
+        want = " or ".join(f"{t.n_joints} ({t.name})" for t in templates)
+        raise RigError(f"given joints must be {want} finite 3D points, got shape {J.shape}")
+    if auto and len(fits) > 1:
+        raise RigError(
+            f"{len(J)} joints fit several templates ({', '.join(t.name for t in fits)}): pass the skeleton"
+        )
+    return fits[0]
+
+
+def _family(name: str) -> str:
+    return "human" if name == "human" else "four-legged"
+
+
+def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints, stages, report):
+    """Find the frame (unless given) and the template (if ``auto``) on one discretization of the
+    mesh as given. Returns (skeleton, R or None, the rotated mesh and its discretization when
+    they can be reused (else None, None), choice info for the verdict)."""
+    choice: dict[str, Any] = {}
+    if not auto_template and R_user is not None:
+        report["orientation"] = {"source": "given", "R": R_user}
+        return templates[0], R_user, None, None, choice
+    base = m
+    if R_user is not None:
+        base = mesh_from_arrays(m.input_vertices @ R_user.T, m.faces, source=m.source, params=opts.normalize)
+    disc = _discretize(base, opts, stages)
+    _check_graph(disc, base, templates[0])
+    Rh = np.eye(3) if R_user is None else R_user
+    hints_n = (
+        {k: _map_hint(v, lambda p: base.to_normalized(p @ Rh.T), base.scale) for k, v in hints.items()}
+        if hints else None
+    )
+    weights = np.asarray(opts.weights.discrete)
+    found: dict[str, Any] = {}
+    for t in templates:
+        red = reduce_skeleton(t)
+        try:
+            if R_user is None:
+                found[t.name] = stages.run(
+                    "orient", orient, disc.graph, red, base.vertices, weights, hints=hints_n,
+                    params=opts.orient, embed_params=opts.embedding,
+                )
+            else:
+                found[t.name] = stages.run(
+                    "screen", discrete_embed, disc.graph, red, weights, beam_width=opts.orient.beam_width,
+                    hints=hints_n, params=opts.embedding, fallback=False,
+                )
+        except EmbeddingError:
+            found[t.name] = None
+    pens = {k: (np.inf if v is None else float(v.penalty)) for k, v in found.items()}
+    if not any(np.isfinite(list(pens.values()))):
+        names = ", ".join(pens)
+        raise EmbeddingError(
+            f"{m.source}: no template fits ({names}; every axis frame tried)" if R_user is None
+            else f"{m.source}: no template fits ({names})",
+            joint=templates[0].names[0], best_penalty=0.0,
+        )
+    ranking = rank_templates(pens, opts.template)
+    skel = next(t for t in templates if t.name == ranking[0]["template"])
+    if auto_template:
+        report["templates"] = ranking
+        other = [r for r in ranking if _family(r["template"]) != _family(skel.name)]
+        if other:
+            choice["template_gap"] = float(other[0]["score"] - ranking[0]["score"])
+    if R_user is not None:
+        report["orientation"] = {"source": "given", "R": R_user}
+        return skel, R_user, base, disc, choice
+    res = found[skel.name]
+    choice["front_score"] = float(res.front_score)
+    choice["axis_gap"] = float(res.axis_runner_up_penalty - res.penalty)
+    report["orientation"] = {
+        "source": "auto", "R": res.R, "penalty": res.penalty, "runner_up": res.runner_up,
+        "runner_up_penalty": res.runner_up_penalty, "front_score": res.front_score,
+        "axis_runner_up": res.axis_runner_up, "axis_runner_up_penalty": res.axis_runner_up_penalty,
+        "votes": res.votes, "seconds": res.seconds,
+    }
+    if np.allclose(res.R, np.eye(3), atol=1e-12):
+        return skel, None, m, disc, choice
+    return skel, res.R, None, None, choice
+
+
+def _discretize(m: Mesh, opts: Options, stages) -> Any:
+    disc = stages.run("discretize", discretize, m, field=opts.field, medial=opts.medial, spheres=opts.spheres)
+    for k, v in disc.timings.items():
+        stages.timings[f"discretize.{k}"] = stages.timings.get(f"discretize.{k}", 0.0) + v
+    return disc
+
+
+def _check_graph(disc, m: Mesh, skel: Skeleton) -> None:
+    if disc.graph.n == 0:
+        raise EmbeddingError(
+            f"{m.source}: no interior spheres (the shape is thinner than the field tolerance everywhere)",
+            joint=skel.names[0], best_penalty=0.0,
+        )
+
+
+def _verdict(work: Mesh, skel: Skeleton, disc, emb, choice: dict, opts: Options, hints) -> dict:
+    """``{"status", "reasons", "signals"}`` of the discrete embedding in the rigging frame."""
+    reduced = reduce_skeleton(skel)
+    if "front_score" not in choice:  # a frame the user gave: check it the same way
+        hints_n = (
+            {k: _map_hint(v, work.to_normalized, work.scale) for k, v in hints.items()} if hints else None
+        )
+        fc = frame_check(
+            disc.graph, reduced, work.vertices, np.asarray(opts.weights.discrete), embedding=emb,
+            hints=hints_n, params=opts.orient, embed_params=opts.embedding,
+        )
+        choice = {**choice, "front_score": fc["front_score"], "axis_gap": fc["axis_gap"]}
+    signals = rig_signals(
+        skel.names, skel.parents, np.asarray(emb.joints), work.vertices, symmetric=skel.symmetric,
+        signed_distance=disc.field.value, penalty=emb.penalty, basis=emb.basis,
+        exact=emb.report.get("optimal") is True, front_score=choice.get("front_score"),
+        axis_gap=choice.get("axis_gap"), template_gap=choice.get("template_gap"),
+        typical_penalty=opts.template.typical_penalty.get(skel.name),
+    )
+    out = verdict(signals, opts.verdict)
+    out["signals"] = signals
+    return out
 
 
 def _one_rotation(spec) -> np.ndarray:
@@ -423,19 +614,16 @@ def _map_hint(v, point, scale: float = 1.0):
     return tuple(point(np.asarray(v, float)))
 
 
-def _embed(m: Mesh, skel: Skeleton, opts: Options, hints, beam_width, refine, stages, report):
-    disc = stages.run("discretize", discretize, m, field=opts.field, medial=opts.medial, spheres=opts.spheres)
-    for k, v in disc.timings.items():
-        stages.timings[f"discretize.{k}"] = v
+def _embed(m: Mesh, skel: Skeleton, opts: Options, hints, beam_width, refine, stages, report, disc=None):
+    """Discrete embedding (exact by default) and refinement in ``m``'s frame; ``disc`` reuses a
+    discretization of ``m``. Returns (joints (J, 3) normalized, field, embedding, discretization)."""
+    if disc is None:
+        disc = _discretize(m, opts, stages)
     report["counts"] = dict(disc.counts)
     reduced = reduce_skeleton(skel)
     if hints:
         hints = {k: _map_hint(v, m.to_normalized, m.scale) for k, v in hints.items()}
-    if disc.graph.n == 0:
-        raise EmbeddingError(
-            f"{m.source}: no interior spheres (the shape is thinner than the field tolerance everywhere)",
-            joint=skel.names[0], best_penalty=0.0,
-        )
+    _check_graph(disc, m, skel)
     try:
         emb = stages.run(
             "discrete", discrete_embed, disc.graph, reduced, np.asarray(opts.weights.discrete),
@@ -446,6 +634,12 @@ def _embed(m: Mesh, skel: Skeleton, opts: Options, hints, beam_width, refine, st
     report["discrete"] = {
         "sites": emb.sites, "penalty": emb.penalty, "basis": emb.basis, **dict(emb.report)
     }
+    if emb.report.get("optimal") is False and stages.verbose:
+        print(
+            f"[rigjax] the discrete search ran out of its budget: best found {emb.penalty:.4g}, "
+            f"lower bound {emb.report.get('lower_bound', float('nan')):.4g} (not proved optimal)",
+            file=sys.stderr, flush=True,
+        )
     joints_n = np.asarray(emb.joints)
     if refine:
         joints_n, rep = stages.run(
@@ -456,7 +650,7 @@ def _embed(m: Mesh, skel: Skeleton, opts: Options, hints, beam_width, refine, st
         if not np.all(np.isfinite(joints_n)):
             raise RefinementError(f"{m.source}: refinement produced non-finite joints")
         report["refine"] = rep
-    return joints_n, disc.field
+    return joints_n, disc.field, emb, disc
 
 
 @float64

@@ -696,7 +696,7 @@ def score_embedding(
 @float64
 def discrete_embed(
     graph, reduced, weights=None, *, beam_width=None, hints=None, params: EmbeddingParams | None = None,
-    return_final=False, augment=None,
+    return_final=False, augment=None, fallback=True,
 ) -> Embedding:  # fmt: skip
     """Embed the reduced skeleton into the sphere graph (Pinocchio's ``discreteEmbed``).
 
@@ -710,6 +710,9 @@ def discrete_embed(
         layered beam of width N (a heuristic).
     hints : dict joint name -> (x, y, z) or ((x, y, z), radius), see :func:`candidate_sites`.
     params : :class:`rigjax.params.EmbeddingParams`, default ``default_options().embedding``.
+    fallback : when a beam (``beam_width > 0``) finds nothing after dropping states, run the exact
+        search within the budget (default); False raises EmbeddingError at once (for screening many
+        frames or templates).
     return_final : also return the beam's last layer (for :func:`best_embeddings`).
     augment : optional (C, n) per-joint, per-sphere loss; the beam ranks states by penalty minus
         its sum (loss-augmented search). Needs ``beam_width > 0``.
@@ -738,7 +741,7 @@ def discrete_embed(
     t0 = time.perf_counter()
     pb.build_table()
     t_table = time.perf_counter() - t0
-    fallback = False
+    used_fallback: bool | str = False
     if augment is not None:
         augment = np.asarray(augment, dtype=np.float64)
         if beam_width <= 0:
@@ -750,8 +753,8 @@ def discrete_embed(
     if beam_width > 0:
         res = _beam(pb, beam_width, augment)
         res.optimal = True if res.dropped == 0 else None  # a beam that dropped nothing is exhaustive
-        if res.sites is None and res.dropped:
-            fallback = True
+        if res.sites is None and res.dropped and fallback:
+            used_fallback = True
             exact = _astar(pb, pop, **budget)
             exact_expanded = exact.expanded
             exact.dropped, exact.expanded = res.dropped, res.expanded + exact.expanded
@@ -774,7 +777,7 @@ def discrete_embed(
                 res.expanded += wide.expanded
                 if wide.sites is not None:
                     wide.optimal, wide.lower_bound, wide.expanded = False, exact.lower_bound, res.expanded
-                    res, fallback = wide, f"beam{width}"
+                    res, used_fallback = wide, f"beam{width}"
                     break
     if res.sites is None:
         if res.deepest <= 1:
@@ -809,7 +812,7 @@ def discrete_embed(
         beam_width=beam_width,
         beam_exhausted=bool(res.dropped > 0),
         dropped=int(res.dropped),
-        fallback=fallback,
+        fallback=used_fallback,
         optimal=res.optimal,
         lower_bound=float(res.lower_bound) if exact is not None else None,
         seed_penalty=seed_penalty,

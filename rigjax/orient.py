@@ -1,0 +1,368 @@
+"""Orientation search: find the rotation that puts a character in the templates' frame.
+
+Templates use Pinocchio's frame: y up, the character faces +z, its left at -x. A rotation ``R``
+here always means "rig ``V @ R.T``" (as ``rigjax.rig(rotate=R)``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import time
+
+import numpy as np
+
+from .errors import EmbeddingError
+from .geometry import axis_vector, rotation_about_axis
+from .params import EmbeddingParams, OrientParams, default_options
+from .search import discrete_embed
+
+#: Rotations are about the centre of the normalized unit cube (where the mesh's bbox is centred).
+CENTRE = np.array([0.5, 0.5, 0.5])
+
+
+def axis_rotations() -> np.ndarray:
+    """(24, 3, 3) the proper rotations that map coordinate axes to coordinate axes (identity first)."""
+    out = []
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            R = np.zeros((3, 3))
+            R[np.arange(3), perm] = signs
+            if np.linalg.det(R) > 0:
+                out.append(R)
+    out.sort(key=lambda R: -np.trace(R))  # identity first
+    return np.asarray(out)
+
+
+def axis_angle(axis, degrees: float) -> np.ndarray:
+    """(3, 3) rotation by ``degrees`` about ``axis`` (a 3-vector, any length > 0), right-handed."""
+    return rotation_about_axis(axis, np.radians(float(degrees)))
+
+
+def yaw(degrees: float) -> np.ndarray:
+    """Rotation about the template's up axis (+y)."""
+    return axis_angle((0.0, 1.0, 0.0), degrees)
+
+
+def rotate_points(X, R, centre=CENTRE) -> np.ndarray:
+    """``(X - centre) @ R.T + centre``."""
+    X = np.asarray(X, dtype=np.float64)
+    return (X - centre) @ np.asarray(R).T + centre
+
+
+def rotated_graph(graph, R, centre=CENTRE):
+    """A copy of a :class:`rigjax.graph.Graph` with its sphere centres rotated about ``centre``.
+
+    Radii, edges, shortest-path distances and predecessors are rotation invariant and shared
+    (no copy): the cost is one (n, 3) matrix product."""
+    return dataclasses.replace(graph, centres=rotate_points(graph.centres, R, centre))
+
+
+def angle_between(R1, R2) -> float:
+    """Geodesic angle in degrees between two rotations."""
+    c = (np.trace(np.asarray(R1).T @ np.asarray(R2)) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+# ----------------------------------------------------------------------------------------------
+# Front/back cues. Each is a signed number, in units of the mesh height H, computed in a candidate
+# frame (y up, +z the candidate front) from the embedding's joints, the mesh vertices and the
+# sphere graph; positive means "+z looks like the front". The discrete penalty hardly tells a
+# frame from its 180-degree yaw partner (a human is nearly front/back symmetric for the
+# template), so the search decides between the two with these.
+
+
+def _band(V, lo, hi, axis=1):
+    return (V[:, axis] >= lo) & (V[:, axis] < hi)
+
+
+def _toe_cue(V, ankles, H, foot_band=0.05, leg_band=(0.08, 0.25), radius=0.12) -> float:
+    """Feet reach forward of the legs: per foot, mean z of the vertices in the lowest
+    ``foot_band`` of the height near the ankle minus mean z of those in ``leg_band`` (shins)."""
+    y0 = V[:, 1].min()
+    out = []
+    for a in ankles:
+        near = np.abs(V[:, 0] - a[0]) < radius * H
+        foot = near & (V[:, 1] < y0 + foot_band * H)
+        leg = near & _band(V, y0 + leg_band[0] * H, y0 + leg_band[1] * H)
+        if foot.sum() >= 3 and leg.sum() >= 3:
+            out.append((V[foot, 2].mean() - V[leg, 2].mean()) / H)
+    return float(np.mean(out)) if out else 0.0
+
+
+def frame_cues(names, joints, vertices, centres=None, radii=None) -> dict[str, float]:
+    """Front/back cues of one candidate frame (see the module text); keys depend on the template
+    (human cues if it has ``lhand``/``lankle``, four-legged cues if it has ``tail``)."""
+    V = np.asarray(vertices, dtype=np.float64)
+    J = {n: np.asarray(p, dtype=np.float64) for n, p in zip(names, joints)}
+    H = float(np.ptp(V[:, 1])) or 1.0
+    cues: dict[str, float] = {}
+    if "lankle" in J and "rankle" in J:  # bipeds
+        cues["toe_mesh"] = _toe_cue(V, [J["lankle"], J["rankle"]], H)
+        cues["foot_joint"] = float(np.mean([J[s + "foot"][2] - J[s + "ankle"][2] for s in "lr"]) / H)
+        cues["knee"] = float(np.mean([
+            J[s + "knee"][2] - 0.5 * (J[s + "thigh"][2] + J[s + "ankle"][2]) for s in "lr"]) / H)
+        if "head" in J and "shoulders" in J:
+            h, s = J["head"], J["shoulders"]
+            sel = (V[:, 1] > 0.5 * (h[1] + s[1])) & (np.abs(V[:, 0] - h[0]) < max(h[1] - s[1], 0.02))
+            if sel.sum() >= 3:
+                z = V[sel, 2]
+                cues["face_extent"] = float((z.max() + z.min() - 2 * h[2]) / H)
+                cues["face_mean"] = float((z.mean() - h[2]) / H)
+        if "hips" in J and "shoulders" in J:
+            hp, s = J["hips"], J["shoulders"]
+            half = 0.5 * abs(J["lshoulder"][0] - J["rshoulder"][0]) if "lshoulder" in J else 0.05
+            sel = _band(V, hp[1], s[1]) & (np.abs(V[:, 0] - hp[0]) < half)
+            if sel.sum() >= 3:
+                z = V[sel, 2]
+                mid = 0.5 * (hp[2] + s[2])
+                cues["torso_extent"] = float((z.max() + z.min() - 2 * mid) / H)
+        if "lhand" in J:
+            cues["hands"] = float(np.mean([J[s + "hand"][2] - J[s + "shoulder"][2] for s in "lr"]) / H)
+    if "tail" in J and "shoulders" in J and "hips" in J:  # four legs
+        fz, bz = J["shoulders"][2], J["hips"][2]
+        front, back = V[:, 2] > fz, V[:, 2] < bz
+        ymax = V[:, 1].max()
+        cues["head_high"] = float(
+            ((V[front, 1].max() if front.any() else ymax) - (V[back, 1].max() if back.any() else ymax)) / H)
+        cues["front_vertices"] = float((front.sum() - back.sum()) / len(V))
+        cues["front_reach"] = float(((V[:, 2].max() - fz) - (bz - V[:, 2].min())) / H)
+        cues["head_tail_y"] = float((J["head"][1] - J["tail"][1]) / H)
+        if centres is not None:
+            C, r = np.asarray(centres), np.asarray(radii)
+            f, b = C[:, 2] > fz, C[:, 2] < bz
+            vol = r**3
+            cues["front_volume"] = float((vol[f].sum() - vol[b].sum()) / vol.sum())
+            cues["front_thick"] = float(
+                ((r[f].max() if f.any() else 0.0) - (r[b].max() if b.any() else 0.0)) / H)
+            near = lambda p: float(r[np.argmin(np.linalg.norm(C - p, axis=1))])  # noqa: E731
+            cues["tail_thin"] = float((near(J["head"]) - near(J["tail"])) / H)
+        feet = [J[n] for n in ("lhfoot", "rhfoot", "lffoot", "rffoot") if n in J]
+        knees = [J[n] for n in ("lhknee", "rhknee", "lfknee", "rfknee") if n in J]
+        if knees:
+            cues["toe_mesh"] = _toe_cue(V, feet, H)
+    return cues
+
+
+# ----------------------------------------------------------------------------------------------
+# The search
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class OrientResult:
+    """The chosen frame.
+
+    R : (3, 3) rotation (rig ``V @ R.T``, e.g. ``rigjax.rig(mesh, rotate=R)``).
+    penalty : discrete penalty in that frame. embedding : its rigjax.search.Embedding (joints in the
+        rotated normalized frame, about the cube centre).
+    runner_up : (3, 3) the 180-degree yaw partner (front/back the other way) and
+        runner_up_penalty its penalty.
+    front_score : sum of the cue votes for R over runner_up (> 0; near 0 = undecided; at most the
+        number of cues).
+    axis_runner_up, axis_runner_up_penalty : the best frame with another up or body axis (neither
+        R's yaws nor its partner's): a penalty close to ``penalty`` means the axes are unsure.
+    cues : {"chosen": {...}, "runner_up": {...}} raw cue values; votes : {cue: vote}.
+    candidates : [(R, penalty)] every frame tried. seconds : wall time.
+    """
+
+    R: np.ndarray
+    penalty: float
+    embedding: object
+    runner_up: np.ndarray
+    runner_up_penalty: float
+    front_score: float
+    axis_runner_up: np.ndarray | None
+    axis_runner_up_penalty: float
+    cues: dict
+    votes: dict
+    candidates: list
+    seconds: float
+
+
+def _rotate_hints(hints, R):
+    if not hints:
+        return hints
+    out = {}
+    for k, v in hints.items():
+        if isinstance(v, tuple | list) and len(v) == 2 and np.ndim(v[0]) == 1:
+            out[k] = (tuple(rotate_points(np.asarray(v[0], float), R)), float(v[1]))
+        else:
+            out[k] = tuple(rotate_points(np.asarray(v, float), R))
+    return out
+
+
+def cue_set(names, params: OrientParams | None = None):
+    """The (name, scale) cues that apply to a template with these joint names."""
+    params = default_options().orient if params is None else params
+    names = set(names)
+    if "lankle" in names and "rankle" in names:
+        return tuple(params.human_cues.items())
+    if {"tail", "shoulders", "hips"} <= names:
+        return tuple(params.fourleg_cues.items())
+    return (("penalty", 0.01),)
+
+
+def front_votes(cues_a, pen_a, cues_b, pen_b, cueset) -> dict[str, float]:
+    """Votes in (-1, 1) per cue for frame a over frame b (its 180-degree yaw partner)."""
+    out = {}
+    for k, s in cueset:
+        if k == "penalty":
+            d = pen_b - pen_a
+            if not np.isfinite(d):
+                d = np.inf if np.isfinite(pen_a) else -np.inf if np.isfinite(pen_b) else 0.0
+        else:
+            d = cues_a.get(k, 0.0) - cues_b.get(k, 0.0)
+        out[k] = float(np.tanh(d / s))
+    return out
+
+
+def orient(graph, reduced, vertices, weights=None, *, hints=None, params: OrientParams | None = None,
+           embed_params: EmbeddingParams | None = None) -> OrientResult:
+    """Try the 24 axis-aligned frames (and yaws about the best up axis), pick the frame.
+
+    Parameters
+    ----------
+    graph : rigjax.graph.Graph of the mesh as given (normalized); computed once, only its centres
+        are rotated per frame (about the cube centre).
+    reduced : rigjax.skeleton.ReducedSkeleton of the template.
+    vertices : (V, 3) normalized mesh vertices (for the cues), same frame as ``graph``.
+    weights : (9,) discrete weights (default the search's).
+    hints : optional hints in the same normalized frame as ``graph`` (rotated with each frame).
+    embed_params : ``[embedding]`` overrides for discrete_embed.
+
+    Up and body axes come from the discrete penalty (lowest of the 24 frames); front versus back
+    (the frame versus its 180-degree yaw partner) from the cue votes (:func:`front_votes`).
+    Raises rigjax.errors.EmbeddingError when no frame fits.
+    """
+    params = default_options().orient if params is None else params
+    t0 = time.perf_counter()
+    V = np.asarray(vertices, dtype=np.float64)
+    names = reduced.full.names
+    cache: dict = {}
+
+    def run(R):
+        key = np.round(R, 9).tobytes()
+        if key not in cache:
+            g = rotated_graph(graph, R)
+            try:
+                emb = discrete_embed(g, reduced, weights, beam_width=params.beam_width,
+                                     hints=_rotate_hints(hints, R), params=embed_params, fallback=False)
+                cache[key] = (R, emb.penalty, emb, g)
+            except EmbeddingError:
+                cache[key] = (R, np.inf, None, g)
+        return cache[key]
+
+    frames = [run(Q) for Q in axis_rotations()]
+    best = min(frames, key=lambda f: f[1])
+    if not np.isfinite(best[1]):
+        raise EmbeddingError(f"no frame fits the skeleton {reduced.full.name!r} (24 axis frames tried)",
+                             joint=names[0], best_penalty=0.0)
+    Q0 = best[0]
+    # The yaw is chosen for the pair (frame, its 180-degree partner) together, so that the cues
+    # compare two exactly opposite frames.
+    pairs = [(run(yaw(a) @ Q0), run(yaw(180.0 + a) @ Q0)) for a in (0.0, *params.yaw_degrees)]
+    sides = list(min(pairs, key=lambda p: min(p[0][1], p[1][1])))
+    angles = (0.0, 180.0, *params.yaw_degrees, *(180.0 + a for a in params.yaw_degrees))
+    family = [yaw(a) @ Q0 for a in angles]
+    cueset = cue_set(names, params)
+    cues = []
+    for R, _pen, emb, g in sides:
+        cues.append(
+            {} if emb is None else frame_cues(names, emb.joints, rotate_points(V, R), g.centres, g.radii)
+        )
+    votes = front_votes(cues[0], sides[0][1], cues[1], sides[1][1], cueset)
+    score = float(sum(votes.values()))
+    if sides[0][2] is None or (sides[1][2] is not None and score < 0):
+        sides, cues, score = sides[::-1], cues[::-1], -score
+        votes = {k: -v for k, v in votes.items()}
+    others = [f for f in frames if min(angle_between(f[0], F) for F in family) > 1e-6]
+    other = min(others, key=lambda f: f[1]) if others else (None, np.inf)
+    return OrientResult(
+        R=sides[0][0], penalty=float(sides[0][1]), embedding=sides[0][2],
+        runner_up=sides[1][0], runner_up_penalty=float(sides[1][1]), front_score=score,
+        axis_runner_up=other[0], axis_runner_up_penalty=float(other[1]),
+        cues={"chosen": cues[0], "runner_up": cues[1]}, votes=votes,
+        candidates=[(f[0], float(f[1])) for f in cache.values()], seconds=time.perf_counter() - t0,
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# Named rotations
+
+def frame_rotation(up: str = "+y", forward: str = "+z") -> np.ndarray:
+    """The rotation that maps a character whose up is ``up`` and which faces ``forward`` (signed
+    axis names) to the template frame (up +y, facing +z): rig ``V @ R.T``."""
+    u, f = axis_vector(up), axis_vector(forward)
+    if abs(u @ f) > 0.5:
+        raise ValueError(f"up {up!r} and forward {forward!r} must be different axes")
+    left = np.cross(u, f)  # the template's +x = up x forward (y x z)
+    src = np.stack([left, u, f])  # rows: the source directions of +x, +y, +z
+    return src  # R @ left = e_x, R @ u = e_y, R @ f = e_z
+
+
+def parse_rotation(specs) -> np.ndarray:
+    """(3, 3) rotation from ``--rotate`` specs: each ``"ax,ay,az,degrees"`` (any axis) or
+    ``"x,90"`` / ``"-y,90"``; a list applies them in order (the first spec first: the result is
+    R_n ... R_2 R_1). ``None`` or an empty list gives the identity."""
+    if specs is None:
+        return np.eye(3)
+    if isinstance(specs, str):
+        specs = [specs]
+    R = np.eye(3)
+    for spec in specs:
+        parts = [p.strip() for p in str(spec).replace(" ", ",").split(",") if p.strip()]
+        try:
+            if len(parts) == 4:
+                axis = [float(p) for p in parts[:3]]
+            elif len(parts) == 2:
+                axis = axis_vector(parts[0])
+            else:
+                raise ValueError
+            deg = float(parts[-1])
+            if not np.isfinite(deg):
+                raise ValueError
+            R = axis_angle(axis, deg) @ R
+        except ValueError:
+            raise ValueError(
+                f"bad rotation {spec!r}: use AX,AY,AZ,DEGREES (e.g. 0,1,0,-90) or AXIS,DEGREES (e.g. y,-90)"
+            ) from None
+    return R
+
+
+def frame_check(graph, reduced, vertices, weights=None, *, embedding=None, hints=None,
+                params: OrientParams | None = None, embed_params: EmbeddingParams | None = None) -> dict:
+    """Check the frame the mesh is already in (a user's ``--rotate``, or none) for the verdict:
+    ``{"front_score", "axis_gap", "flip_penalty", "best_other_R", "best_other_penalty"}``.
+
+    front_score : cue votes of this frame over its 180-degree yaw partner (> 0: this frame).
+    axis_gap : best penalty among the other axis frames minus this frame's penalty.
+    ``embedding`` : this frame's discrete embedding if already computed (saves one search).
+    Costs 24 + 1 discrete searches (no exact fallback)."""
+    params = default_options().orient if params is None else params
+
+    V = np.asarray(vertices, dtype=np.float64)
+    names = reduced.full.names
+
+    def run(R):
+        g = rotated_graph(graph, R)
+        try:
+            return discrete_embed(g, reduced, weights, beam_width=params.beam_width,
+                                  hints=_rotate_hints(hints, R), params=embed_params, fallback=False), g
+        except EmbeddingError:
+            return None, g
+
+    if embedding is None:
+        embedding, g = run(np.eye(3))
+    else:
+        g = graph
+    pen = np.inf if embedding is None else float(embedding.penalty)
+    F = yaw(180.0)
+    flip, gf = run(F)
+    pen_f = np.inf if flip is None else float(flip.penalty)
+    ca = {} if embedding is None else frame_cues(names, embedding.joints, V, g.centres, g.radii)
+    cb = {} if flip is None else frame_cues(names, flip.joints, rotate_points(V, F), gf.centres, gf.radii)
+    votes = front_votes(ca, pen, cb, pen_f, cue_set(names, params))
+    others = [(Q, run(Q)[0]) for Q in axis_rotations()[1:] if angle_between(Q, F) > 1e-6]
+    others = [(Q, np.inf if e is None else float(e.penalty)) for Q, e in others]
+    Qb, pb = min(others, key=lambda x: x[1])
+    return {"front_score": float(sum(votes.values())), "votes": votes, "axis_gap": float(pb - pen),
+            "flip_penalty": pen_f, "best_other_R": Qb, "best_other_penalty": pb}

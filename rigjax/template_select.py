@@ -1,0 +1,63 @@
+"""``--skeleton auto``: embed several templates (each in its own best frame) and rank them.
+
+Measured on dev (42 humanoid / four-legged models, benchmarks/bench_trust.py): the raw discrete
+penalty picks the right family (human vs quadruped/horse) on 41/42, the penalty divided by the
+template's median right-rig penalty on 37/42 (it favours the quadruped on badly fitting multi-part
+humans, where both templates score ~0.5). The human (7 reduced joints) and quadruped (8) are close
+in size, so the raw penalty is the default score (``normalize=False``); the normalised one is kept
+as an option for templates of very different sizes. horse and quadruped are near ties on every
+four-legged dev model: the ranking reports both.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import EmbeddingError
+from .orient import orient
+from .params import OrientParams, TemplateParams, default_options
+from .search import discrete_embed
+
+
+def template_score(name: str, penalty: float, params: TemplateParams | None = None) -> float:
+    """The template's score (lower is better; inf if nothing fits): its penalty, or with
+    ``normalize`` the penalty relative to right rigs of the template."""
+    params = default_options().template if params is None else params
+    if not np.isfinite(penalty):
+        return np.inf
+    if not params.normalize:
+        return float(penalty)
+    typ = dict(params.typical_penalty).get(name, 0.03)
+    return float(max(penalty, params.min_penalty) / typ)
+
+
+def rank_templates(results: dict, params: TemplateParams | None = None) -> list[dict]:
+    """Rank ``{template name: penalty}`` (each template's best discrete penalty, e.g. from
+    :func:`rigjax.orient.orient`): ``[{"template", "penalty", "score"}, ...]``, best first."""
+    rows = [
+        dict(template=k, penalty=float(v), score=template_score(k, v, params)) for k, v in results.items()
+    ]
+    rows.sort(key=lambda r: r["score"])
+    return rows
+
+
+def select_template(graph, vertices, templates: dict, weights=None, *, orient_frame: bool = True,
+                    params: TemplateParams | None = None, orient_params: OrientParams | None = None,
+                    embed_params=None):
+    """Embed each template (a ``{name: ReducedSkeleton}``), with its own orientation search when
+    ``orient_frame``, and rank them. Returns ``(ranking, {name: OrientResult or Embedding})``;
+    ``ranking[0]["template"]`` is the choice and ``ranking[0]["score"] - ranking[1]["score"]`` the
+    margin (see rigjax.verdict ``template_gap``)."""
+    out, pens = {}, {}
+    for name, red in templates.items():
+        try:
+            if orient_frame:
+                r = orient(graph, red, vertices, weights, params=orient_params, embed_params=embed_params)
+                pens[name] = r.penalty
+            else:
+                r = discrete_embed(graph, red, weights, params=embed_params, fallback=False)
+                pens[name] = r.penalty
+            out[name] = r
+        except EmbeddingError:
+            pens[name] = np.inf
+    return rank_templates(pens, params), out

@@ -1,0 +1,92 @@
+"""Orientation search on procedural characters rotated by known frames; rotation parsing."""
+
+import numpy as np
+import pytest
+
+from rigjax.orient import (
+    angle_between,
+    axis_rotations,
+    frame_rotation,
+    orient,
+    parse_rotation,
+    rotate_points,
+    rotated_graph,
+    yaw,
+)
+from rigjax.procedural import make_biped, make_quadruped
+from rigjax.skeleton import load_skeleton, reduce_skeleton
+from rigjax.spheres import discretize
+
+
+def test_axis_rotations_are_the_24_proper_ones():
+    Rs = axis_rotations()
+    assert Rs.shape == (24, 3, 3)
+    assert np.allclose(Rs[0], np.eye(3))
+    assert all(np.isclose(np.linalg.det(R), 1.0) for R in Rs)
+    assert len({R.round().astype(int).tobytes() for R in Rs}) == 24
+
+
+def test_parse_rotation_composes_in_order():
+    a, b = parse_rotation("x,90"), parse_rotation("0,1,0,90")
+    assert np.allclose(a @ [0, 1, 0], [0, 0, 1])
+    assert np.allclose(parse_rotation(["x,90", "0,1,0,90"]), b @ a)
+    assert np.allclose(parse_rotation([]), np.eye(3))
+    assert np.allclose(parse_rotation(["0,1,1,180"]) @ [0, 1, 0], [0, 0, 1])
+    with pytest.raises(ValueError):
+        parse_rotation("x")
+
+
+def test_frame_rotation_maps_up_and_forward():
+    R = frame_rotation(up="+z", forward="+x")
+    assert np.allclose(R @ [0, 0, 1], [0, 1, 0]) and np.allclose(R @ [1, 0, 0], [0, 0, 1])
+    assert np.isclose(np.linalg.det(R), 1.0)
+    assert np.allclose(frame_rotation("+y", "+x"), [[0, 0, -1], [0, 1, 0], [1, 0, 0]])  # male_base_mesh
+    with pytest.raises(ValueError):
+        frame_rotation("+y", "-y")
+
+
+@pytest.fixture(scope="module")
+def biped():
+    m = make_biped().to_mesh()
+    return m, discretize(m)
+
+
+@pytest.fixture(scope="module")
+def quadruped():
+    m = make_quadruped().to_mesh()
+    return m, discretize(m)
+
+
+def _recover(mesh, disc, template, Rin):
+    # The input is the canonical character turned by Rin^-1: the answer is Rin.
+    g = rotated_graph(disc.graph, Rin.T)
+    V = rotate_points(mesh.vertices, Rin.T)
+    r = orient(g, reduce_skeleton(load_skeleton(template)), V)
+    return r, angle_between(r.R, Rin)
+
+
+@pytest.mark.parametrize("k, deg", [(0, 0.0), (5, 15.0), (13, -20.0), (22, 180.0)])
+def test_orient_recovers_biped(biped, k, deg):
+    Rin = yaw(deg) @ axis_rotations()[k]
+    r, err = _recover(*biped, "human", Rin)
+    assert err < 15.0, (err, r.votes)
+    assert r.front_score > 0.5
+
+
+@pytest.mark.parametrize("k, deg", [(3, 10.0), (17, 180.0)])
+def test_orient_recovers_quadruped(quadruped, k, deg):
+    Rin = yaw(deg) @ axis_rotations()[k]
+    r, err = _recover(*quadruped, "quadruped", Rin)
+    assert err < 15.0, (err, r.votes)
+
+
+def test_frame_check_of_a_right_and_a_flipped_frame(biped):
+    from rigjax.orient import frame_check
+
+    m, d = biped
+    red = reduce_skeleton(load_skeleton("human"))
+    ok = frame_check(d.graph, red, m.vertices)
+    assert ok["front_score"] > 0.5 and ok["axis_gap"] > 0.07
+    F = yaw(180)
+    bad = frame_check(rotated_graph(d.graph, F), red, rotate_points(m.vertices, F))
+    assert bad["front_score"] < -0.5
