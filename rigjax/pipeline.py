@@ -446,8 +446,8 @@ def _template_for_joints(templates: list[Skeleton], joints, auto: bool) -> Skele
         J = np.zeros(0)
     fits = [t for t in templates if J.shape == (t.n_joints, 3)]
     if not fits or not np.all(np.isfinite(J)):
-        want = " or ".join(f"{t.n_joints} ({t.name})" for t in templates)
-        raise RigError(f"given joints must be {want} finite 3D points, got shape {J.shape}")
+        want = " or ".join(f"{t.n_joints} finite 3D points for skeleton {t.name!r}" for t in templates)
+        raise RigError(f"given joints must be {want}, got shape {J.shape}")
     if auto and len(fits) > 1:
         raise RigError(
             f"{len(J)} joints fit several templates ({', '.join(t.name for t in fits)}): pass the skeleton"

@@ -74,7 +74,8 @@ def test_save_failure_leaves_nothing(given_rig, tmp_path, monkeypatch):
     monkeypatch.setattr(gltf, "write_rig_glb", boom)
     with pytest.raises(RigError):
         given_rig.save(tmp_path / "rig")
-    assert list((tmp_path / "rig").iterdir()) == []
+    assert not (tmp_path / "rig").exists()
+    assert not list(tmp_path.glob(".rigjax-tmp-*"))
 
 
 def test_bad_given_joints(biped):

@@ -134,7 +134,8 @@ def test_any_motion_bytes_give_a_motion_or_a_motion_error(tmp_path_factory, data
 
 
 def _write_obj(path, V, F):
-    lines = [f"v {x!r} {y!r} {z!r}" for x, y, z in V] + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in F]
+    lines = [f"v {x:.17g} {y:.17g} {z:.17g}" for x, y, z in V]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in F]
     path.write_text("\n".join(lines) + "\n")
 
 
@@ -162,7 +163,7 @@ def test_the_command_keeps_its_promise(tmp_path_factory, capsys, seed, scale, of
     elif corruption == "garbage_line":
         text = "xyz 1 2 \x00\n" + text
     elif corruption == "stray_vertex":
-        text = f"v {1e6 * scale!r} 0 0\n" + text  # unreferenced: must not move the rig
+        text = f"v {1e6 * scale:.17g} 0 0\n" + text  # unreferenced: must not move the rig
     mesh.write_text(text)
     before = hashlib.sha256(mesh.read_bytes()).hexdigest()
     out = d / "out"

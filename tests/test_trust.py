@@ -1,0 +1,108 @@
+"""Rigs a user can trust, end to end: the frame found, the template chosen, a verdict on every rig."""
+
+import json
+
+import numpy as np
+import pytest
+
+from rigjax import cli, procedural
+from rigjax.errors import RigError
+from rigjax.orient import axis_rotations, frame_rotation
+from rigjax.pipeline import rig
+
+#: z up, facing +x (Blender-style export of a character facing the +x axis).
+Q_ZUP = frame_rotation(up="+z", forward="+x").T  # template frame -> this frame
+
+
+@pytest.fixture(scope="module")
+def biped():
+    return procedural.make_biped(seed=4)
+
+
+@pytest.fixture(scope="module")
+def quadruped():
+    return procedural.make_quadruped(seed=4)
+
+
+def _height(ch) -> float:
+    return float(np.ptp(ch.vertices[:, 1]))
+
+
+def test_the_frame_is_found_without_rotate(biped):
+    V = biped.vertices @ Q_ZUP.T
+    r = rig((V, biped.faces), "human")
+    o = r.report["orientation"]
+    assert o["source"] == "auto"
+    # The frame found maps this mesh back to the template's: R @ Q_ZUP is the identity up to yaw.
+    RQ = np.asarray(o["R"]) @ Q_ZUP
+    assert RQ[1, 1] > 0.99  # up is up
+    assert RQ[2, 2] > 0.9  # facing +z (within about 25 degrees of yaw)
+    err = np.linalg.norm(r.joints - biped.joints @ Q_ZUP.T, axis=1).max() / _height(biped)
+    assert err < 0.08
+    assert r.report["discrete"]["optimal"] is True
+    assert r.report["verdict"]["status"] == "ok", r.report["verdict"]["reasons"]
+
+
+def test_up_and_forward_name_the_frame(biped):
+    V = biped.vertices @ Q_ZUP.T
+    r = rig((V, biped.faces), "human", up="+z", forward="+x")
+    assert r.report["orientation"]["source"] == "given"
+    np.testing.assert_allclose(r.report["rotation"], Q_ZUP.T, atol=1e-12)
+    err = np.linalg.norm(r.joints - biped.joints @ Q_ZUP.T, axis=1).max() / _height(biped)
+    assert err < 0.08
+    with pytest.raises(RigError, match="different axes"):
+        rig((V, biped.faces), "human", up="+z", forward="-z")
+
+
+def test_auto_template_tells_a_quadruped_from_a_human(biped, quadruped):
+    rq = rig((quadruped.vertices, quadruped.faces))
+    assert rq.report["skeleton"] in ("quadruped", "horse")
+    assert [t["template"] for t in rq.report["templates"]][0] == rq.report["skeleton"]
+    assert len(rq.report["templates"]) == 3
+    rh = rig((biped.vertices @ axis_rotations()[5].T, biped.faces))
+    assert rh.report["skeleton"] == "human"
+
+
+def test_a_wrong_frame_given_is_doubtful(biped):
+    back = rig((biped.vertices, biped.faces), "human", rotate=("y", 180.0))
+    v = back.report["verdict"]
+    assert v["status"] == "doubtful"
+    assert any("front and back" in why or "axis" in why for why in v["reasons"]), v["reasons"]
+
+
+def test_forced_wrong_limbs_are_doubtful(biped):
+    J = dict(zip(biped.names, biped.joints))
+    bad = rig((biped.vertices, biped.faces), "human", hints={"lhand": J["lfoot"], "rhand": J["rfoot"]})
+    assert bad.report["verdict"]["status"] == "doubtful", bad.report["verdict"]
+
+
+def test_strict_exit_code_and_warning(biped, tmp_path, capsys):
+    mesh = tmp_path / "b.obj"
+    lines = [f"v {x:.17g} {y:.17g} {z:.17g}" for x, y, z in biped.vertices]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in biped.faces]
+    mesh.write_text("\n".join(lines) + "\n")
+    assert cli.main(["rig", str(mesh), "--out", str(tmp_path / "ok"), "-q", "--strict"]) == 0
+    ok = json.loads((tmp_path / "ok" / "report.json").read_text())
+    assert ok["skeleton"] == "human" and ok["verdict"]["status"] == "ok"
+    capsys.readouterr()
+    rc = cli.main(["rig", str(mesh), "--out", str(tmp_path / "bad"), "-q", "--strict", "--skeleton", "human",
+                   "--rotate", "y,180"])
+    err = capsys.readouterr().err
+    assert rc == 3
+    assert err.startswith("rigjax rig: warning: doubtful rig:") and len(err.strip().splitlines()) == 1
+    assert (tmp_path / "bad" / "report.json").is_file()  # the files are still written
+
+
+def test_rotate_flags_compose_in_order(biped, tmp_path):
+    mesh = tmp_path / "b.obj"
+    V = biped.vertices @ Q_ZUP.T
+    mesh.write_text("\n".join([f"v {x:.17g} {y:.17g} {z:.17g}" for x, y, z in V]
+                              + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in biped.faces]) + "\n")
+    # Two flags give the product in order: the first applied first.
+    rc = cli.main(["rig", str(mesh), "--out", str(tmp_path / "o"), "-q", "--skeleton", "human",
+                   "--rotate", "0,0,1,90", "--rotate", "1,0,0,-90"])
+    assert rc == 0
+    rep = json.loads((tmp_path / "o" / "report.json").read_text())
+    Rz = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    Rx = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])
+    np.testing.assert_allclose(rep["rotation"], Rx @ Rz, atol=1e-12)
