@@ -62,7 +62,8 @@ def mesh_list(split: str):
         p = CORPUS / rel
         stem = p.stem
         if rel.startswith(("pinocchio_demo/", "cosmic_blobs/")) or (
-                rel.startswith("cc0_humans/") and "half" not in stem):
+            rel.startswith("cc0_humans/") and "half" not in stem
+        ):
             out.append((stem, p, "human", "+z"))
     for model in splits["rigged"]:
         cfg = ROOT / "configs" / "correspondence" / f"{model}.toml"
@@ -133,9 +134,9 @@ def main() -> None:
         rotated_graph,
         yaw,
     )
+    from rigjax.params import default_options
     from rigjax.search import discrete_embed
     from rigjax.skeleton import load_skeleton, reduce_skeleton
-    from rigjax.params import default_options
     from rigjax.template_select import rank_templates
     from rigjax.verdict import rig_signals, verdict
 
@@ -177,7 +178,9 @@ def main() -> None:
                 err = angle_between(r.R, Rin)
                 times.append(time.perf_counter() - t0)
                 o_ok += err < 30
-                line += f" {err:6.1f} {'ok ' if err < 30 else 'BAD'} {r.front_score:+5.2f} {times[-1]:4.1f}s |"
+                line += (
+                    f" {err:6.1f} {'ok ' if err < 30 else 'BAD'} {r.front_score:+5.2f} {times[-1]:4.1f}s |"
+                )
             except EmbeddingError:
                 line += "   no fit             |"
             o_n += 1
@@ -204,22 +207,42 @@ def main() -> None:
                 vrows.append((name, kind, "wrong" if kind != "true" else "fail", "error", ["nothing fits"]))
                 return None
             mf = embed(yaw(180) @ R, t)
-            c = frame_cues(SK[t].names, m.joints, rotate_points(V0, R), rotate_points(g0.centres, R), g0.radii)
+            c = frame_cues(
+                SK[t].names, m.joints, rotate_points(V0, R), rotate_points(g0.centres, R), g0.radii
+            )
             if mf is not None:
-                cf = frame_cues(SK[t].names, mf.joints, rotate_points(V0, yaw(180) @ R),
-                                rotate_points(g0.centres, yaw(180) @ R), g0.radii)
+                cf = frame_cues(
+                    SK[t].names,
+                    mf.joints,
+                    rotate_points(V0, yaw(180) @ R),
+                    rotate_points(g0.centres, yaw(180) @ R),
+                    g0.radii,
+                )
                 fs = sum(front_votes(c, m.penalty, cf, mf.penalty, cue_set(SK[t].names)).values())
             else:
                 fs = float(len(cue_set(SK[t].names)))
             fam_R = [R, yaw(180) @ R]
-            oth = min([p for Q, p in zip(Qs, per[t]) if min(angle_between(Q, F) for F in fam_R) > 1e-6] or [np.inf])
+            oth = min(
+                [p for Q, p in zip(Qs, per[t]) if min(angle_between(Q, F) for F in fam_R) > 1e-6] or [np.inf]
+            )
 
             def sd(P):
                 return disc.field.value(rotate_points(P, R.T))
 
-            s = rig_signals(SK[t].names, SK[t].parents, m.joints, rotate_points(V0, R), symmetric=SK[t].symmetric,
-                            signed_distance=sd, penalty=m.penalty, basis=m.basis, front_score=fs,
-                            axis_gap=oth - m.penalty, template_gap=template_gap, typical_penalty=TYP[t])
+            s = rig_signals(
+                SK[t].names,
+                SK[t].parents,
+                m.joints,
+                rotate_points(V0, R),
+                symmetric=SK[t].symmetric,
+                signed_distance=sd,
+                penalty=m.penalty,
+                basis=m.basis,
+                front_score=fs,
+                axis_gap=oth - m.penalty,
+                template_gap=template_gap,
+                typical_penalty=TYP[t],
+            )
             v = verdict(s)
             if kind == "true":
                 label = "right" if (name not in KNOWN_WRONG and plausible(SK[t].names, m.joints)) else "wrong"
@@ -232,8 +255,10 @@ def main() -> None:
         base = judge(I, tmpl, "true", template_gap=gap_true)
         judge(yaw(180), tmpl, "flip")
         fam_I = [I, yaw(180)]
-        k = min([i for i, Q in enumerate(Qs) if min(angle_between(Q, F) for F in fam_I) > 1e-6],
-                key=lambda i: per[tmpl][i])
+        k = min(
+            [i for i, Q in enumerate(Qs) if min(angle_between(Q, F) for F in fam_I) > 1e-6],
+            key=lambda i: per[tmpl][i],
+        )
         judge(Qs[k], tmpl, "axis")
         other = "quadruped" if tmpl == "human" else "human"
         judge(I, other, "template", template_gap=-gap_true)
@@ -242,8 +267,10 @@ def main() -> None:
             h = {"lhand": tuple(J["lfoot"])} if tmpl == "human" else {"tail": tuple(J["head"])}
             judge(I, tmpl, "hint", hints=h)
     print()
-    print(f"orientation: {o_ok}/{o_n} recovered (error < 30 deg); search time per mesh "
-          f"median {np.median(times) if times else float('nan'):.1f} s, max {max(times) if times else float('nan'):.1f} s")
+    print(
+        f"orientation: {o_ok}/{o_n} recovered (error < 30 deg); search time per mesh "
+        f"median {np.median(times) if times else float('nan'):.1f} s, max {max(times) if times else float('nan'):.1f} s"
+    )
     print(f"template: right family chosen {t_ok}/{t_n}")
     print("\nverdict (status doubtful or error = flagged):")
     print(f"{'rig kind':10s} {'label':6s} {'n':>4s} {'flagged':>8s}")
@@ -256,8 +283,10 @@ def main() -> None:
     wrong = [r for r in vrows if r[2] == "wrong"]
     fa = sum(r[3] != "ok" for r in right)
     ca = sum(r[3] != "ok" for r in wrong)
-    print(f"\ncatch rate {ca}/{len(wrong)} = {ca / max(len(wrong), 1):.2f}; "
-          f"false alarms {fa}/{len(right)} = {fa / max(len(right), 1):.2f}")
+    print(
+        f"\ncatch rate {ca}/{len(wrong)} = {ca / max(len(wrong), 1):.2f}; "
+        f"false alarms {fa}/{len(right)} = {fa / max(len(right), 1):.2f}"
+    )
     for r in right:
         if r[3] != "ok":
             print(f"  false alarm: {r[0]}: {'; '.join(r[4])}")
