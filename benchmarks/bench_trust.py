@@ -269,7 +269,8 @@ def main() -> None:
     print()
     print(
         f"orientation: {o_ok}/{o_n} recovered (error < 30 deg); search time per mesh "
-        f"median {np.median(times) if times else float('nan'):.1f} s, max {max(times) if times else float('nan'):.1f} s"
+        f"median {np.median(times) if times else float('nan'):.1f} s, "
+        f"max {max(times) if times else float('nan'):.1f} s"
     )
     print(f"template: right family chosen {t_ok}/{t_n}")
     print("\nverdict (status doubtful or error = flagged):")
