@@ -95,7 +95,7 @@ def run_demo(out: Path, kind: str = "biped", verbose: bool = True, *, options: O
             f"max {100 * err.max():.2f} % ({char.names[int(err.argmax())]}) of the height",
             file=sys.stderr,
         )
-        print(f"wrote {out}/: skeleton.out attachment.out rig.glb report.json mesh.obj walk.glb walk.gif",
-              file=sys.stderr)
+        files = "skeleton.out attachment.out rig.glb mesh.obj preview.png report.json walk.glb walk.gif"
+        print(f"wrote {out}/: {files}", file=sys.stderr)
     return r.report
 

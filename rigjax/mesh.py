@@ -18,16 +18,19 @@ Open meshes, several components and overlapping parts are accepted and described
 from __future__ import annotations
 
 import base64
+import io
 import json
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+from urllib.parse import unquote
 
 import igl
 import numpy as np
 import scipy.sparse as sp
 import trimesh
+from PIL import Image
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 from trimesh.util import unique_name
@@ -38,6 +41,40 @@ from .params import NormalizeParams, default_options
 SUPPORTED_SUFFIXES = (".obj", ".off", ".ply", ".stl", ".glb", ".gltf")
 # Bounding-box diagonals outside this range cannot be prepared in float64 (squared areas over/underflow).
 _MIN_SIZE, _MAX_SIZE = 1e-50, 1e50
+
+
+@dataclass(frozen=True, eq=False)
+class Appearance:
+    """How the input looks: texture coordinates, normals and materials on the input's own corners.
+
+    A vertex of the input is split where its corners have different texture coordinates or
+    normals (a UV seam), so the look survives the weld that rigging needs.
+
+    Attributes
+    ----------
+    vertex : (Va,) int64, the input vertex of each appearance vertex, numbered in order of first
+        use by ``faces``.
+    faces : (F_in, 3) int64, the input's triangles, in its order, over appearance vertices
+        (``vertex[faces]`` are the input faces).
+    material : (F_in,) int64, each triangle's index into ``materials``, -1 for none.
+    uv : (Va, 2) float64 texture coordinates in glTF's convention (origin at the image's top
+        left), or None.
+    normal : (Va, 3) float64 unit normals in input coordinates, or None.
+    materials, textures, samplers : tuples of glTF JSON objects (dicts); a material's texture
+        ``index`` points into ``textures``, a texture's ``source`` into ``images`` and its
+        ``sampler`` into ``samplers``.
+    images : tuple of ``(data, mime_type)``, encoded PNG or JPEG bytes.
+    """
+
+    vertex: np.ndarray
+    faces: np.ndarray
+    material: np.ndarray
+    uv: np.ndarray | None = None
+    normal: np.ndarray | None = None
+    materials: tuple[dict[str, Any], ...] = ()
+    textures: tuple[dict[str, Any], ...] = ()
+    samplers: tuple[dict[str, Any], ...] = ()
+    images: tuple[tuple[bytes, str], ...] = ()
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,6 +95,7 @@ class Mesh:
     source : str, where the mesh came from (a path or ``"<arrays>"``).
     diagnostics : dict, JSON-serialisable: components, boundary / non-manifold edges, what was
         repaired (see :func:`mesh_from_arrays`).
+    appearance : :class:`Appearance` of the input (texture coordinates, normals, materials), or None.
     """
 
     vertices: np.ndarray
@@ -70,6 +108,9 @@ class Mesh:
     _input_dropped: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
     centre: np.ndarray | None = None
     _input_kept: np.ndarray | None = field(default=None, repr=False)
+    appearance: Appearance | None = field(default=None, repr=False)
+    _input_all: np.ndarray | None = field(default=None, repr=False)
+    _input_faces: np.ndarray | None = field(default=None, repr=False)
 
     def __post_init__(self):
         if self.centre is None:  # built from scale and offset only
@@ -119,6 +160,14 @@ class Mesh:
         out[~dropped] = values[index[~dropped]]
         return out
 
+    @property
+    def input_arrays(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(V_in (n, 3), F_in (m, 3))``, the arrays the mesh was prepared from (None if unknown):
+        :func:`mesh_from_arrays` on them gives this mesh again."""
+        if self._input_all is None or self._input_faces is None:
+            return None
+        return self._input_all.copy(), self._input_faces.copy()
+
     def to_trimesh(self, input_coordinates: bool = False):
         """A ``trimesh.Trimesh`` of this mesh (normalized, or input coordinates), not processed."""
         V = self.input_vertices if input_coordinates else self.vertices
@@ -133,13 +182,27 @@ def read_obj(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     ``info`` counts ``polygons_triangulated`` and ``faces_skipped`` (fewer than 3 corners).
     Raises :class:`MeshError` naming the file (and line) when it cannot be read or parsed.
     """
-    path = Path(path)
+    V, F, info, _ = _parse_obj(Path(path), False)
+    return V, F, info
+
+
+def _parse_obj(path: Path, corners: bool):
+    """:func:`read_obj`, plus (when ``corners``) the look: ``{"vt" (n, 2), "vn" (n, 3), "corner"
+    (m, 3, 2) vt / vn index per triangle corner (-1 none), "material" (m,) index into "mtl_names",
+    "mtl_names", "mtllib"}``."""
     try:
         text = path.read_bytes().decode("utf-8-sig", errors="replace")  # a BOM is not part of line 1
     except OSError as e:
         raise MeshError(f"{path}: cannot read ({e.strerror})") from None
     verts: list[list[float]] = []
     tris: list[tuple[int, int, int]] = []
+    vt: list[list[float]] = []
+    vn: list[list[float]] = []
+    tri_corners: list[tuple] = []
+    tri_mat: list[int] = []
+    mtl_names: dict[str, int] = {}
+    mtllib: list[str] = []
+    current = -1
     polygons = skipped = 0
     for lineno, line in enumerate(text.splitlines(), 1):
         tok = line.split()
@@ -154,10 +217,14 @@ def read_obj(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
                 raise MeshError(f"{path}: line {lineno}: a vertex needs 3 coordinates")
         elif tok[0] == "f":
             idx = []
+            extra = []
             n = len(verts)
             for t in tok[1:]:
+                parts = t.split("/")
                 try:
-                    i = int(t.split("/", 1)[0])
+                    i = int(parts[0])
+                    if corners:  # the look is best effort: a bad vt / vn index is no vt / vn
+                        extra.append(tuple(_obj_ref(parts, k, len(lst)) for k, lst in ((1, vt), (2, vn))))
                 except ValueError:
                     raise MeshError(f"{path}: line {lineno}: bad face {line.strip()[:60]!r}") from None
                 i = i - 1 if i > 0 else n + i  # OBJ is 1-based; negative = relative to the end
@@ -170,9 +237,45 @@ def read_obj(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
             polygons += len(idx) > 3
             # Fan triangulation (a0, a[j-1], a[j]), as the original reader does.
             tris.extend((idx[0], idx[j - 1], idx[j]) for j in range(2, len(idx)))
+            if corners:
+                tri_corners.extend((extra[0], extra[j - 1], extra[j]) for j in range(2, len(idx)))
+                tri_mat.extend([current] * (len(idx) - 2))
+        elif corners and tok[0] in ("vt", "vn"):
+            k = 2 if tok[0] == "vt" else 3
+            try:
+                val = [float(t) for t in tok[1 : 1 + k]]
+            except ValueError:
+                val = []
+            (vt if k == 2 else vn).append((val + [0.0] * k)[:k])
+        elif corners and tok[0] == "usemtl":
+            name = line.strip()[6:].strip()
+            current = mtl_names.setdefault(name, len(mtl_names))
+        elif corners and tok[0] == "mtllib":
+            mtllib.append(line.strip()[6:].strip())
     V = np.array(verts, dtype=np.float64).reshape(-1, 3)
     F = np.array(tris, dtype=np.int64).reshape(-1, 3)
-    return V, F, {"polygons_triangulated": polygons, "faces_skipped": skipped}
+    info = {"polygons_triangulated": polygons, "faces_skipped": skipped}
+    look = None
+    if corners:
+        look = {
+            "vt": np.array(vt, dtype=np.float64).reshape(-1, 2),
+            "vn": np.array(vn, dtype=np.float64).reshape(-1, 3),
+            "corner": np.array(tri_corners, dtype=np.int64).reshape(-1, 3, 2),
+            "material": np.array(tri_mat, dtype=np.int64),
+            "mtl_names": list(mtl_names),
+            "mtllib": mtllib,
+        }
+    return V, F, info, look
+
+
+def _obj_ref(parts: list[str], k: int, n: int) -> int:
+    """The 0-based index in ``parts[k]`` of a face corner ``v/vt/vn`` (-1 if absent or out of range)."""
+    try:
+        i = int(parts[k])
+    except (IndexError, ValueError):
+        return -1
+    i = i - 1 if i > 0 else n + i
+    return i if 0 <= i < n else -1
 
 
 def _gltf_document(path: Path) -> tuple[dict[str, Any], bytes | None]:
@@ -302,17 +405,21 @@ def _gltf_placements(path: Path) -> tuple[dict[int, np.ndarray], dict[str, int]]
     return placements, frames
 
 
-def _merge_scene(scene, path: Path, diag: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
-    """One (V, F) from every triangle geometry of a trimesh Scene, in world coordinates."""
+def _merge_scene(scene, path: Path, diag: dict[str, Any], look: list | None = None):
+    """One (V, F) from every triangle geometry of a trimesh Scene, in world coordinates.
+
+    With ``look`` (a list), the glTF file's appearance (:class:`Appearance` or None) is appended to it.
+    """
     placements: dict[int, np.ndarray] = {}
     frames: dict[str, int] = {}
-    if path.suffix.lower() in (".glb", ".gltf"):
+    gltf = path.suffix.lower() in (".glb", ".gltf")
+    if gltf:
         try:
             placements, frames = _gltf_placements(path)
         except Exception as e:  # a skin we cannot interpret: fall back to the node transforms
             diag["skin_placement_error"] = f"{type(e).__name__}: {e}"
     parents = scene.graph.transforms.parents
-    Vs, Fs = [], []
+    Vs, Fs, parts = [], [], []
     n_placed = n_other = 0
     offset = 0
     for node in scene.graph.nodes_geometry:
@@ -333,6 +440,7 @@ def _merge_scene(scene, path: Path, diag: dict[str, Any]) -> tuple[np.ndarray, n
             F = F[:, ::-1]
         Vs.append(V)
         Fs.append(F + offset)
+        parts.append((geom_name, geom, T[:3, :3]))
         offset += len(V)
     diag["scene_geometries"] = len(Vs)
     if n_placed:
@@ -341,10 +449,315 @@ def _merge_scene(scene, path: Path, diag: dict[str, Any]) -> tuple[np.ndarray, n
         diag["non_triangle_geometries_ignored"] = n_other
     if not Vs:
         return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
-    return np.concatenate(Vs), np.concatenate(Fs)
+    V, F = np.concatenate(Vs), np.concatenate(Fs)
+    if look is not None and gltf:
+        try:
+            look.append(_gltf_appearance(path, parts, F))
+        except Exception as e:  # the look is best effort: the geometry rigs without it
+            diag["appearance_error"] = f"{type(e).__name__}: {e}"
+    return V, F
 
 
-def _read(path: Path) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+# ----------------------------------------------------------------------------------------- appearance
+_MIME = {"PNG": "image/png", "JPEG": "image/jpeg"}
+
+
+def _image(data: bytes) -> tuple[bytes, str] | None:
+    """``(bytes, mime)`` for an encoded image: PNG and JPEG as they are, others re-encoded as PNG."""
+    try:
+        im = Image.open(io.BytesIO(data))
+        if im.format in _MIME:
+            return data, _MIME[im.format]
+        buf = io.BytesIO()
+        im.convert("RGBA").save(buf, format="PNG")
+        return buf.getvalue(), "image/png"
+    except Exception:  # an unreadable image: the material keeps its colour
+        return None
+
+
+def _canonical(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distinct corner keys (n, k) numbered by first use: ``(keys (Va, k), faces (F, 3))``."""
+    uniq, first, inv = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first)
+    rank = np.empty(len(order), np.int64)
+    rank[order] = np.arange(len(order))
+    return uniq[order], rank[inv.reshape(-1)].reshape(-1, 3)
+
+
+def _texture_infos(obj, fn) -> None:
+    """Call ``fn(info)`` on every glTF textureInfo (a dict under a key ending in ``Texture``) in a
+    material; an info for which ``fn`` returns False is removed."""
+    if isinstance(obj, dict):
+        for k in list(obj):
+            v = obj[k]
+            if k.endswith("Texture") and isinstance(v, dict):
+                if not fn(v):
+                    del obj[k]
+            else:
+                _texture_infos(v, fn)
+    elif isinstance(obj, list):
+        for v in obj:
+            _texture_infos(v, fn)
+
+
+class _Looks:
+    """Collects the materials, textures, samplers and images that an :class:`Appearance` keeps."""
+
+    def __init__(self):
+        self.materials: list[dict] = []
+        self.textures: list[dict] = []
+        self.samplers: list[dict] = []
+        self.images: list[tuple[bytes, str]] = []
+        self.index: dict[tuple, int] = {}
+
+    def _once(self, key, make) -> int | None:
+        if key not in self.index:
+            self.index[key] = make()
+        return self.index[key]
+
+    def image(self, key, read) -> int | None:
+        def make():
+            got = _image(read())
+            if got is None:
+                return None
+            self.images.append(got)
+            return len(self.images) - 1
+
+        return self._once(("image", key), make)
+
+    def add(self, kind: str, value: dict, key=None) -> int:
+        lst = getattr(self, kind)
+        if key is None:
+            lst.append(value)
+            return len(lst) - 1
+        return self._once((kind, key), lambda: (lst.append(value), len(lst) - 1)[1])
+
+    def appearance(self, vertex, faces, material, uv, normal) -> Appearance:
+        return Appearance(
+            vertex, faces, material, uv, normal,
+            tuple(self.materials), tuple(self.textures), tuple(self.samplers), tuple(self.images),
+        )
+
+
+def _gltf_appearance(path: Path, parts: list, F: np.ndarray) -> Appearance | None:
+    """The look of the glTF geometries merged into ``F`` (same order): their TEXCOORD_0, NORMAL and
+    materials, with the file's material, texture, sampler and image objects copied as they are
+    (``texCoord`` set to 0: only TEXCOORD_0 is kept)."""
+    doc, blob = _gltf_document(path)
+    prim_of: dict[str, tuple[int, int]] = {}
+    counts: dict[str | None, int] = {}
+    for mi, m in enumerate(doc.get("meshes", [])):  # trimesh's geometry names, replayed
+        for pi, prim in enumerate(m.get("primitives", [])):
+            name = unique_name(m.get("name", "GLTF"), prim_of, counts=counts)
+            if prim.get("mode", 4) in (0, 1, 4, 5):
+                prim_of[name] = (mi, pi)
+    looks = _Looks()
+
+    def texture(t: int) -> int | None:
+        tex = doc["textures"][t]
+        src = tex.get("source")
+        if src is None:
+            return None
+        img = looks.image(src, lambda: _gltf_bytes(doc, blob, path, doc["images"][src]))
+        if img is None:
+            return None
+        new = {"source": img}
+        if "sampler" in tex:
+            new["sampler"] = looks.add("samplers", dict(doc["samplers"][tex["sampler"]]), tex["sampler"])
+        return looks.add("textures", new, t)
+
+    def material(k: int) -> int:
+        def make():
+            mat = json.loads(json.dumps(doc["materials"][k]))
+
+            def remap(info):
+                new = texture(info["index"]) if "index" in info else None
+                info["index"] = new
+                info.pop("texCoord", None)
+                return new is not None
+
+            _texture_infos(mat, remap)
+            looks.materials.append(mat)
+            return len(looks.materials) - 1
+
+        return looks._once(("material", k), make)
+
+    uvs, normals, mats = [], [], []
+    any_uv = any_material = False
+    all_normals = True
+    for name, geom, R in parts:
+        n = len(geom.vertices)
+        mi_pi = prim_of.get(name)
+        prim = doc["meshes"][mi_pi[0]]["primitives"][mi_pi[1]] if mi_pi else {}
+        attrs = prim.get("attributes", {})
+        uv = getattr(geom.visual, "uv", None)
+        if "TEXCOORD_0" in attrs and uv is not None and len(uv) == n:
+            uv = np.array(uv, dtype=np.float64)
+            uv[:, 1] = 1.0 - uv[:, 1]  # trimesh flips v to OBJ's convention; back to glTF's
+            any_uv = True
+        else:
+            uv = np.zeros((n, 2))
+        uvs.append(uv)
+        if "NORMAL" in attrs and all_normals:
+            nrm = np.asarray(geom.vertex_normals, dtype=np.float64) @ np.linalg.inv(R)  # inverse transpose
+            normals.append(nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-20))
+        else:
+            all_normals = False
+        k = material(prim["material"]) if "material" in prim and doc.get("materials") else -1
+        any_material |= k >= 0
+        mats.append(np.full(len(geom.faces), k, np.int64))
+    if not (any_uv or any_material or all_normals):
+        return None
+    keys, faces = _canonical(F.reshape(-1, 1))
+    vertex = keys[:, 0]
+    uv = np.concatenate(uvs)[vertex] if any_uv else None
+    normal = np.concatenate(normals)[vertex] if all_normals else None
+    return looks.appearance(vertex, faces, np.concatenate(mats), uv, normal)
+
+
+def _gltf_bytes(doc: dict[str, Any], blob: bytes | None, path: Path, image: dict[str, Any]) -> bytes:
+    """The encoded bytes of a glTF image (a buffer view, a data URI or a file beside ``path``)."""
+    if "bufferView" in image:
+        view = doc["bufferViews"][image["bufferView"]]
+        uri = doc["buffers"][view["buffer"]].get("uri")
+        data = blob if uri is None else _uri_bytes(uri, path)
+        start = view.get("byteOffset", 0)
+        return bytes(data[start : start + view["byteLength"]])
+    return _uri_bytes(image["uri"], path)
+
+
+def _uri_bytes(uri: str, path: Path) -> bytes:
+    if uri.startswith("data:"):
+        return base64.b64decode(uri.split(",", 1)[1])
+    return (path.parent / unquote(uri)).read_bytes()
+
+
+def _read_mtl(files: list[Path]) -> dict[str, dict[str, Any]]:
+    """``{material name: {"Kd", "d", "Ns", "map_Kd"}}`` from MTL files (unreadable ones are skipped)."""
+    out: dict[str, dict[str, Any]] = {}
+    for f in files:
+        try:
+            text = f.read_text(errors="replace")
+        except OSError:
+            continue
+        cur: dict[str, Any] | None = None
+        for line in text.splitlines():
+            tok = line.split()
+            if not tok:
+                continue
+            try:
+                if tok[0] == "newmtl":
+                    cur = out.setdefault(line.strip()[6:].strip(), {"dir": f.parent})
+                elif cur is None:
+                    continue
+                elif tok[0] == "Kd":
+                    cur["Kd"] = [float(t) for t in tok[1:4]]
+                elif tok[0] in ("d", "Tr"):
+                    d = float(tok[-1])
+                    cur["d"] = d if tok[0] == "d" else 1.0 - d
+                elif tok[0] == "Ns":
+                    cur["Ns"] = float(tok[1])
+                elif tok[0] == "map_Kd":
+                    cur["map_Kd"] = tok[1:]
+            except (ValueError, IndexError):
+                continue
+    return out
+
+
+def _obj_map(mtl: dict[str, Any]) -> Path | None:
+    """The image file of a ``map_Kd`` statement (options such as ``-s u v w`` before the name)."""
+    tok = mtl.get("map_Kd")
+    if not tok:
+        return None
+    for k in range(len(tok)):  # the longest tail that names a file (names may contain spaces)
+        cand = mtl["dir"] / " ".join(tok[k:]).replace("\\", "/")
+        if cand.is_file():
+            return cand
+    return None
+
+
+def _obj_appearance(path: Path, F: np.ndarray, look: dict[str, Any]) -> Appearance | None:
+    """The look of an OBJ: its ``vt`` / ``vn`` per corner and ``usemtl`` materials from its MTL files
+    (``Kd``, ``d``, ``Ns`` and the ``map_Kd`` base-colour image)."""
+    corner, names = look["corner"], look["mtl_names"]
+    has_uv = len(look["vt"]) > 0 and (corner[..., 0] >= 0).any()
+    has_n = len(look["vn"]) > 0 and (corner[..., 1] >= 0).all()
+    if not (has_uv or has_n or names) or len(corner) != len(F):
+        return None
+    mtl = _read_mtl([path.parent / m for m in look["mtllib"]])
+    looks = _Looks()
+    for name in names:
+        m = mtl.get(name, {})
+        d = float(np.clip(m.get("d", 1.0), 0.0, 1.0))
+        rough = 1.0 - np.sqrt(np.clip(m.get("Ns", 0.0), 0.0, 1000.0) / 1000.0)
+        pbr: dict[str, Any] = {"metallicFactor": 0.0, "roughnessFactor": float(rough)}
+        image = _obj_map(m) if has_uv else None
+        img = looks.image(str(image), image.read_bytes) if image is not None else None
+        if img is not None:  # the map replaces Kd, as in Blender's OBJ importer
+            pbr["baseColorFactor"] = [1.0, 1.0, 1.0, d]
+            pbr["baseColorTexture"] = {"index": looks.add("textures", {"source": img}, img)}
+        else:
+            kd = (list(m.get("Kd", [0.8, 0.8, 0.8])) + [0.8] * 3)[:3]
+            pbr["baseColorFactor"] = [float(np.clip(c, 0.0, 1.0)) for c in kd] + [d]
+        mat = {"name": name, "pbrMetallicRoughness": pbr}
+        if d < 1.0:
+            mat["alphaMode"] = "BLEND"
+        looks.materials.append(mat)
+    keys, faces = _canonical(np.concatenate([F[..., None], corner], axis=2).reshape(-1, 3))
+    uv = None
+    if has_uv:
+        uv = np.where(keys[:, 1:2] >= 0, look["vt"][np.maximum(keys[:, 1], 0)], 0.0)
+        uv[:, 1] = 1.0 - uv[:, 1]  # OBJ's origin is the image's bottom left, glTF's its top left
+    normal = None
+    if has_n:
+        normal = look["vn"][keys[:, 2]]
+        normal = normal / np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-20)
+    return looks.appearance(keys[:, 0], faces, look["material"], uv, normal)
+
+
+def write_obj(path: str | Path, mesh: Mesh) -> Path:
+    """Write the arrays ``mesh`` was prepared from (its input, exactly: 17 significant digits) as
+    OBJ, with its appearance's ``vt`` / ``vn`` per corner and ``usemtl material_K`` (K the index
+    of the material) groups, so that :func:`load_mesh` gives the same mesh and corners back.
+
+    A mesh without input arrays is written as its kept vertices (input coordinates) and faces.
+    """
+    path = Path(path)
+    arrays = mesh.input_arrays
+    V, F = arrays if arrays is not None else (mesh.input_vertices, mesh.faces)
+    a = mesh.appearance if arrays is not None else None
+    buf = io.StringIO()
+    buf.write("# written by rigjax: the input mesh of a rig\n")
+    np.savetxt(buf, V, fmt="v %.17g %.17g %.17g")
+    if a is None:
+        np.savetxt(buf, F + 1, fmt="f %d %d %d")
+    else:
+        if a.uv is not None:
+            np.savetxt(buf, np.c_[a.uv[:, 0], 1.0 - a.uv[:, 1]], fmt="vt %.17g %.17g")
+        if a.normal is not None:
+            np.savetxt(buf, a.normal, fmt="vn %.17g %.17g %.17g")
+        vi = F + 1
+        ai = a.faces + 1
+        if a.uv is not None and a.normal is not None:
+            cols, fmt = np.stack([vi, ai, ai], 2).reshape(-1, 9), "f" + " %d/%d/%d" * 3
+        elif a.uv is not None:
+            cols, fmt = np.stack([vi, ai], 2).reshape(-1, 6), "f" + " %d/%d" * 3
+        elif a.normal is not None:
+            cols, fmt = np.stack([vi, ai], 2).reshape(-1, 6), "f" + " %d//%d" * 3
+        else:
+            cols, fmt = vi, "f %d %d %d"
+        cuts = np.flatnonzero(np.diff(a.material)) + 1
+        for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, len(F)], strict=True):
+            k = int(a.material[lo])
+            buf.write(f"usemtl material_{k}\n" if k >= 0 else "usemtl none\n")
+            np.savetxt(buf, cols[lo:hi], fmt=fmt)
+    path.write_text(buf.getvalue())
+    return path
+
+
+def _read(path: Path, look: list | None = None) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+    """(V, F, diagnostics) of a mesh file; with ``look`` (a list) its :class:`Appearance` (or None)
+    is appended to it."""
     if not path.exists():
         raise MeshError(f"{path}: no such file")
     if path.is_dir():
@@ -358,7 +771,13 @@ def _read(path: Path) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     if path.stat().st_size == 0:
         raise MeshError(f"{path}: empty file")
     if suffix == ".obj":
-        return read_obj(path)
+        V, F, info, corners = _parse_obj(path, look is not None)
+        if look is not None:
+            try:
+                look.append(_obj_appearance(path, F, corners))
+            except Exception as e:  # the look is best effort: the geometry rigs without it
+                info["appearance_error"] = f"{type(e).__name__}: {e}"
+        return V, F, info
 
     diag: dict[str, Any] = {}
     try:
@@ -368,7 +787,7 @@ def _read(path: Path) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
         raise MeshError(f"{path}: cannot read {suffix[1:].upper()} ({type(e).__name__}: {msg})") from None
     try:
         if isinstance(loaded, trimesh.Scene):
-            V, F = _merge_scene(loaded, path, diag)
+            V, F = _merge_scene(loaded, path, diag, look)
         elif isinstance(loaded, trimesh.Trimesh):
             V, F = np.asarray(loaded.vertices, np.float64), np.asarray(loaded.faces, np.int64)
         else:
@@ -384,6 +803,10 @@ def _read(path: Path) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
 def load_mesh(path: str | Path, params: NormalizeParams | None = None) -> Mesh:
     """Read a mesh file (OBJ, OFF, PLY, STL, GLB/glTF) and prepare it (:func:`mesh_from_arrays`).
 
+    The input's look is kept in ``Mesh.appearance`` where there is one: glTF texture coordinates,
+    normals and materials (with their images); OBJ ``vt`` / ``vn`` and ``usemtl`` materials from
+    its MTL files (colour, opacity and the ``map_Kd`` image).
+
     Parameters
     ----------
     path : the file; it is only read.
@@ -395,8 +818,11 @@ def load_mesh(path: str | Path, params: NormalizeParams | None = None) -> Mesh:
         zero extent...).
     """
     path = Path(path)
-    V, F, diag = _read(path)
-    return mesh_from_arrays(V, F, source=str(path), params=params, _read_diag=diag)
+    look: list = []
+    V, F, diag = _read(path, look)
+    return mesh_from_arrays(
+        V, F, source=str(path), params=params, appearance=look[0] if look else None, _read_diag=diag
+    )
 
 
 # ---------------------------------------------------------------------------------------- preparation
@@ -530,6 +956,7 @@ def mesh_from_arrays(
     faces,
     source: str = "<arrays>",
     params: NormalizeParams | None = None,
+    appearance: Appearance | None = None,
     _read_diag: dict[str, Any] | None = None,
 ) -> Mesh:
     """Prepare a mesh given as arrays; the arrays are not modified.
@@ -546,6 +973,7 @@ def mesh_from_arrays(
     faces : (F, 3) int, indices into ``vertices``.
     source : str, named in error messages and kept in ``Mesh.source``.
     params : NormalizeParams, default ``default_options().normalize``.
+    appearance : optional :class:`Appearance` over these arrays (``vertex[faces]`` must be ``faces``).
 
     Returns
     -------
@@ -577,6 +1005,11 @@ def mesh_from_arrays(
     F = F.astype(np.int64)
     if F.min() < 0 or F.max() >= len(V):
         raise MeshError(f"{source}: face indices out of range [0, {len(V)})")
+    if appearance is not None:
+        a = appearance
+        ok = a.faces.shape == F.shape and len(a.material) == len(F) and a.vertex.max() < len(V)
+        if not ok or not np.array_equal(a.vertex[a.faces], F):
+            raise MeshError(f"{source}: the appearance does not describe these faces")
     bad = ~np.isfinite(V).all(1)
     if bad.any():
         first = int(np.flatnonzero(bad)[0])
@@ -635,7 +1068,10 @@ def mesh_from_arrays(
     # 6. Topology.
     limits = (int(p.overlap_check_max_faces), int(p.overlap_check_max_components))
     diag.update(_topology(Vn, Fc, limits))
-    return Mesh(Vn, Fc, float(scale), offset, input_to_mesh, source, diag, V[input_to_mesh < 0], centre, Vc)
+    return Mesh(
+        Vn, Fc, float(scale), offset, input_to_mesh, source, diag, V[input_to_mesh < 0], centre, Vc,
+        appearance=appearance, _input_all=V, _input_faces=F,
+    )
 
 
 def _topology(V: np.ndarray, F: np.ndarray, overlap_limits: tuple[int, int]) -> dict[str, Any]:

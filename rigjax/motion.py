@@ -678,7 +678,12 @@ def retarget_pinocchio(
     parents = tuple(human.parents if parents is None else parents)
     rest = human.scaled_positions if rest_joints is None else np.asarray(rest_joints, float)
     if len(names) != len(BONE_CORRESP) + 1 or tuple(parents) != tuple(human.parents):
-        raise MotionError(f"{source.source}: the demo motions need a rig of the 18-joint human skeleton")
+        raise MotionError(
+            f"{source.source}: the Pinocchio demo motions (.txt) play only on rigs of the 18-joint human "
+            f"template (this rig has {len(names)} joints); for a quadruped, horse or centaur rig give a .bvh "
+            "whose joint names match the rig's, or use rigjax.demo.procedural_walk(rig) (a walk cycle for "
+            "every template; `rigjax demo --kind quadruped` shows it)"
+        )
     jmap = {}
     for j in range(len(names)):
         kids = [c for c, p in enumerate(parents) if p == j]

@@ -25,7 +25,7 @@ from ._x64 import float64
 from .errors import EmbeddingError, RefinementError, RigError, SkinningError
 from .geometry import rotation_about_axis
 from .io import gltf, pinocchio
-from .mesh import Mesh, load_mesh, mesh_from_arrays
+from .mesh import Mesh, load_mesh, mesh_from_arrays, write_obj
 from .motion import load_motion
 from .orient import frame_check, frame_rotation, orient
 from .params import EmbeddingParams, Options, load_options
@@ -119,17 +119,44 @@ class Rig:
 
     def to_gltf(self, path: str | Path, motion=None) -> Path:
         """Write a skinned glTF 2.0 binary (``.glb``), optionally animated by a
-        :class:`rigjax.motion.Motion` made for this rig (see :func:`motion_for_rig`)."""
+        :class:`rigjax.motion.Motion` made for this rig (see :func:`motion_for_rig`).
+
+        Joint nodes are named with the side as Blender expects (:func:`rigjax.io.gltf.side_names`:
+        template ``lhand`` at -x is ``hand.R``). A mesh with an appearance (texture coordinates,
+        normals, materials: :class:`rigjax.mesh.Appearance`) is written as the input's own
+        vertices and triangles, with its UVs, materials and images; the weights of a welded vertex
+        go to each of its copies.
+        """
         path = Path(path)
         opts = self.options or load_options()
+        m = self.mesh
+        names = gltf.side_names(self.names, self.skeleton.positions)
+        a, arrays = m.appearance, m.input_arrays
+        if a is None or arrays is None:
+            gltf.write_rig_glb(
+                path, self.vertices, m.faces, self.joints, self.parents, names,
+                self.weights, animation=motion, params=opts.gltf,
+            )
+            return path
+        if a.normal is not None:
+            normals = a.normal
+        else:  # the welded mesh's normals: no shading crease along a UV seam
+            normals = m.to_input_order(gltf.vertex_normals(self.vertices, m.faces), fill="nearest")[a.vertex]
         gltf.write_rig_glb(
-            path, self.vertices, self.mesh.faces, self.joints, self.parents, self.names,
-            self.weights, animation=motion, params=opts.gltf,
+            path, arrays[0][a.vertex], a.faces, self.joints, self.parents, names,
+            m.to_input_order(self.weights, fill="nearest")[a.vertex], animation=motion, normals=normals,
+            uv=a.uv, face_material=a.material, materials=a, params=opts.gltf,
         )
         return path
 
     def save(self, out_dir: str | Path) -> Path:
-        """Write ``skeleton.out``, ``attachment.out``, ``rig.glb`` and ``report.json`` to ``out_dir``.
+        """Write ``skeleton.out``, ``attachment.out``, ``rig.glb``, ``mesh.obj``, ``preview.png`` and
+        ``report.json`` to ``out_dir``: a folder that stands alone (:func:`load_rig` and ``rigjax
+        animate`` need nothing else; ``report["source"]`` only says where the mesh came from).
+
+        ``mesh.obj`` is the input mesh exactly (every vertex in the input's order, 17 digits, with
+        its texture coordinates and normals per corner), so the rows of ``attachment.out`` (the
+        input vertices a face uses, as Pinocchio writes them) line up with it.
 
         Files are written to a hidden temporary folder beside ``out_dir`` first. A new (or empty)
         ``out_dir`` is then put in place by one rename; into an existing folder the files are
@@ -168,19 +195,21 @@ class Rig:
         return out
 
     def _write_files(self, folder: Path) -> list[str]:
-        from_file = Path(self.mesh.source).is_file()
         pinocchio.write_skeleton_out(folder / "skeleton.out", self.joints, self.parents)
-        # For a mesh from arrays the rows follow mesh.obj, written below.
-        pinocchio.write_attachment_out(
-            folder / "attachment.out", self.input_weights if from_file else self.weights
-        )
+        # The rows follow the input's vertex order when the input arrays are known (mesh.obj is
+        # then the input), else the kept vertices' (mesh.obj is then those).
+        rows = self.input_weights if self.mesh.input_arrays is not None else self.weights
+        pinocchio.write_attachment_out(folder / "attachment.out", rows)
         self.to_gltf(folder / "rig.glb")
-        names = ["skeleton.out", "attachment.out", "rig.glb"]
-        if not from_file:  # a mesh from arrays: keep it with the rig
-            self.mesh.to_trimesh(input_coordinates=True).export(folder / "mesh.obj")
-            names.append("mesh.obj")
+        write_obj(folder / "mesh.obj", self.mesh)
+        opts = self.options or load_options()
+        preview.rig_preview(
+            folder / "preview.png", self.vertices, self.mesh.faces, self.joints, self.parents, self.weights,
+            rotation=np.asarray(self.report.get("rotation", np.eye(3)), dtype=np.float64),
+            params=opts.preview,
+        )
         (folder / "report.json").write_text(json.dumps(_jsonable(self.report), indent=2) + "\n")
-        return names + ["report.json"]
+        return ["skeleton.out", "attachment.out", "rig.glb", "mesh.obj", "preview.png", "report.json"]
 
 
 @float64
@@ -655,7 +684,10 @@ def _embed(m: Mesh, skel: Skeleton, opts: Options, hints, beam_width, refine, st
 
 @float64
 def load_rig(rig_dir: str | Path, config: str | Path | Options | None = None) -> Rig:
-    """Read back a rig written by :meth:`Rig.save` (needs the mesh named in ``report.json``)."""
+    """Read back a rig written by :meth:`Rig.save`: its ``mesh.obj`` (with the look, whose
+    materials and images come from ``rig.glb``), ``skeleton.out``, ``attachment.out`` and
+    ``report.json``. A folder from before ``mesh.obj`` was always written falls back to the mesh
+    named in ``report.json``."""
     opts = resolve_options(config)
     d = Path(rig_dir)
     rep_path = d / "report.json"
@@ -667,14 +699,22 @@ def load_rig(rig_dir: str | Path, config: str | Path | Options | None = None) ->
         raise RigError(f"{rep_path}: unreadable ({e})") from None
     if not isinstance(report, dict):
         raise RigError(f"{rep_path}: not a rigjax report")
-    source = report.get("source")
-    if not isinstance(source, str) or not source or source.startswith("<"):
-        mesh_path = d / "mesh.obj"
-        if not mesh_path.is_file():
-            raise RigError(f"{d}: the rig's mesh {source!r} is not a file and there is no mesh.obj")
-        source = mesh_path
-    m = load_mesh(source, params=opts.normalize)
-    skel = load_skeleton(report.get("skeleton_spec", report.get("skeleton", "human")), params=opts.skeleton)
+    mesh_path = d / "mesh.obj"
+    if not mesh_path.is_file():
+        source = report.get("source")
+        if not isinstance(source, str) or not source or source.startswith("<") or not Path(source).is_file():
+            raise RigError(f"{d}: no mesh.obj in the rig folder and its source mesh {source!r} is not a file")
+        mesh_path = Path(source)
+    m = load_mesh(mesh_path, params=opts.normalize)
+    if m.appearance is not None and mesh_path.parent == d and (d / "rig.glb").is_file():
+        try:
+            m = dataclasses.replace(m, appearance=gltf.with_rig_materials(m.appearance, d / "rig.glb"))
+        except gltf.GltfError:  # the look is best effort: the rig works without its materials
+            pass
+    spec = report.get("skeleton_spec")
+    if not isinstance(spec, str) or spec == "auto":  # the template that "auto" chose
+        spec = report.get("skeleton") or "human"
+    skel = load_skeleton(spec, params=opts.skeleton)
     joints, parents = pinocchio.read_skeleton_out(d / "skeleton.out")
     if tuple(int(p) for p in parents) != tuple(skel.parents):
         raise RigError(f"{d / 'skeleton.out'}: joints do not match the skeleton {skel.name!r}")
@@ -682,7 +722,7 @@ def load_rig(rig_dir: str | Path, config: str | Path | Options | None = None) ->
     index = m.input_to_mesh
     used = index[index >= 0]
     if len(w_in) != len(used) or w_in.shape[1] != skel.n_joints - 1:
-        raise RigError(f"{d / 'attachment.out'}: {w_in.shape} weights do not fit the mesh {source}")
+        raise RigError(f"{d / 'attachment.out'}: {w_in.shape} weights do not fit the mesh {mesh_path}")
     w = np.zeros((m.n_vertices, skel.n_joints - 1))
     w[used] = w_in
     w /= np.maximum(w.sum(1, keepdims=True), 1e-12)

@@ -1,4 +1,7 @@
-"""Off-screen previews with matplotlib (Agg): shaded mesh plus skeleton, GIF/PNG output, weight maps.
+"""Off-screen previews: shaded mesh plus skeleton, GIF/PNG output, weight maps.
+
+:func:`rig_preview` (the ``preview.png`` of every rig folder) rasterizes every face with a numpy
+z-buffer (2x supersampled), so a mesh of any size reads as a solid surface.
 
 Coordinates are the rig's (y up, the character facing +z); they are shown with y vertical. The
 mesh is a ``Poly3DCollection`` painted back to front (matplotlib's per-face depth sort, so small
@@ -15,13 +18,16 @@ from matplotlib import colormaps
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
-from PIL import Image
+from PIL import Image, ImageDraw, ImageFont
 
 from . import deform
 from ._x64 import float64
 from .params import PreviewParams, default_options
 
-__all__ = ["render_frames", "render_motion", "save_gif", "save_png", "weights_image", "bone_colors"]
+__all__ = [
+    "render_frames", "render_motion", "save_gif", "save_png", "weights_image", "bone_colors", "rasterize",
+    "rig_preview",
+]
 
 _BASE = np.array([0.72, 0.76, 0.84])
 
@@ -205,3 +211,160 @@ def save_png(path: str | Path, frame: np.ndarray) -> Path:
     path = Path(path)
     Image.fromarray(np.asarray(frame, dtype=np.uint8)).save(path)
     return path
+
+
+# --------------------------------------------------------------------------- z-buffer preview
+def rasterize(
+    points: np.ndarray, faces: np.ndarray, size: tuple[int, int], colors: np.ndarray, shade: np.ndarray,
+    background=(1.0, 1.0, 1.0), chunk: int = 2_000_000,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Draw triangles with a z-buffer: the nearest face at each pixel centre.
+
+    Parameters
+    ----------
+    points : (N, 3) pixel coordinates: x right, y down, and depth (larger is nearer).
+    faces : (F, 3) indices. size : (width, height) pixels.
+    colors : (N, 3) RGB in [0, 1] per point (interpolated across each face).
+    shade : (F,) brightness factor per face.
+    chunk : candidate pixels handled at once (memory bound).
+
+    Returns
+    -------
+    image : (height, width, 3) float RGB. face : (height * width,) int64, the face drawn at each
+        pixel (-1: background).
+    """
+    W, H = int(size[0]), int(size[1])
+    P = np.asarray(points, dtype=np.float64)
+    F = np.asarray(faces, dtype=np.int64)
+    tri = P[F]  # (F, 3, 3)
+    lo = np.floor(tri[..., :2].min(1) - 0.5).astype(np.int64) + 1  # first pixel centre inside
+    hi = np.floor(tri[..., :2].max(1) - 0.5).astype(np.int64)
+    lo = np.maximum(lo, 0)
+    hi = np.minimum(hi, [W - 1, H - 1])
+    (x0, y0), (x1, y1), (x2, y2) = (tri[:, k, :2].T for k in range(3))
+    area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
+    live = np.flatnonzero((hi >= lo).all(1) & (np.abs(area) > 1e-12))
+    nx = hi[:, 0] - lo[:, 0] + 1
+    counts = np.where(np.isin(np.arange(len(F)), live), nx * (hi[:, 1] - lo[:, 1] + 1), 0)
+    zbuf = np.full(W * H, -np.inf)
+    fbuf = np.full(W * H, -1, np.int64)
+    bary = np.zeros((W * H, 3))
+    ends = np.cumsum(counts[live])
+    start = 0
+    while start < len(live):
+        stop = max(int(np.searchsorted(ends, (ends[start - 1] if start else 0) + chunk, "right")), start + 1)
+        fs = live[start:stop]
+        c = counts[fs]
+        f = np.repeat(fs, c)
+        local = np.arange(int(c.sum())) - np.repeat(np.cumsum(c) - c, c)
+        px = lo[f, 0] + local % nx[f]
+        py = lo[f, 1] + local // nx[f]
+        cx, cy = px + 0.5, py + 0.5
+        b1 = ((cx - x0[f]) * (y2[f] - y0[f]) - (x2[f] - x0[f]) * (cy - y0[f])) / area[f]
+        b2 = ((x1[f] - x0[f]) * (cy - y0[f]) - (cx - x0[f]) * (y1[f] - y0[f])) / area[f]
+        b0 = 1.0 - b1 - b2
+        inside = (b0 >= -1e-9) & (b1 >= -1e-9) & (b2 >= -1e-9)
+        f, px, py, b0, b1, b2 = f[inside], px[inside], py[inside], b0[inside], b1[inside], b2[inside]
+        z = b0 * tri[f, 0, 2] + b1 * tri[f, 1, 2] + b2 * tri[f, 2, 2]
+        pix = py * W + px
+        near = z > zbuf[pix]
+        order = np.flatnonzero(near)[np.argsort(z[near], kind="stable")]
+        # far to near: with repeated pixels numpy's assignment keeps the last (nearest) value
+        zbuf[pix[order]] = z[order]
+        fbuf[pix[order]] = f[order]
+        bary[pix[order]] = np.stack([b0[order], b1[order], b2[order]], 1)
+        start = stop
+    img = np.broadcast_to(np.asarray(background, float), (W * H, 3)).copy()
+    hit = fbuf >= 0
+    fh = fbuf[hit]
+    col = np.einsum("pk,pkc->pc", bary[hit], np.asarray(colors, float)[F[fh]])
+    img[hit] = np.clip(col * np.asarray(shade, float)[fh, None], 0.0, 1.0)
+    return img.reshape(H, W, 3), fbuf
+
+
+def _palette(n: int) -> np.ndarray:
+    """(n, 3) RGB bone colours, neighbours in the list far apart in hue (golden-ratio steps)."""
+    h = (np.arange(n) * 0.618034) % 1.0
+    k = np.stack([(5 + h * 6) % 6, (3 + h * 6) % 6, (1 + h * 6) % 6], 1)
+    s, v = 0.55, 0.95
+    return v - v * s * np.clip(np.minimum(k, 4 - k), 0, 1)
+
+
+def rig_preview(
+    path: str | Path | None,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    joints: np.ndarray,
+    parents,
+    weights: np.ndarray,
+    *,
+    rotation: np.ndarray | None = None,
+    params: PreviewParams | None = None,
+) -> np.ndarray:
+    """Front and side views of a rig: every face shaded, coloured by its skin weights (each bone
+    a colour, blended by weight), with the skeleton drawn over it in its bones' colours.
+
+    Parameters
+    ----------
+    path : PNG to write, or None.
+    vertices : (V, 3), faces : (F, 3), joints : (J, 3), parents : (J,), weights : (V, J-1) bone
+        weights (bone b = joint b+1 to its parent).
+    rotation : (3, 3) R taking these coordinates to the template frame (y up, the character
+        facing +z): points are drawn as ``p @ R.T``; default identity.
+    params : PreviewParams (``size`` is each view's size), default ``default_options().preview``.
+
+    The front view looks at the character's front (its left, +x, on the image's right); the side
+    view looks at its left side (its front to the image's left). Returns (H, W, 3) uint8.
+    """
+    prm = default_options().preview if params is None else params
+    W, H = (int(x) for x in prm.size)
+    R = np.eye(3) if rotation is None else np.asarray(rotation, dtype=np.float64)
+    V = np.asarray(vertices, dtype=np.float64) @ R.T
+    Jp = np.asarray(joints, dtype=np.float64) @ R.T
+    F = np.asarray(faces, dtype=np.int64)
+    w = np.asarray(weights, dtype=np.float64)
+    par = np.asarray(parents, dtype=np.int64).reshape(-1)
+    pal = _palette(w.shape[1])
+    vcol = 0.15 + 0.85 * (w / np.maximum(w.sum(1, keepdims=True), 1e-12)) @ pal
+    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-20)
+    pts = np.concatenate([V, Jp])
+    lo, hi = pts.min(0), pts.max(0)
+    centre = (lo + hi) / 2
+    ss = 2  # supersampling
+    scale = 0.9 * min(W, H) * ss / max(float((hi - lo).max()), 1e-12)
+    # (screen x axis, depth axis) per view; screen y is -y (up is up)
+    views = [("front", np.array([1.0, 0, 0]), np.array([0, 0, 1.0])), ("left side", np.array([0, 0, -1.0]),
+             np.array([1.0, 0, 0]))]
+    panels = []
+    try:
+        font = ImageFont.load_default(size=13)
+    except (TypeError, OSError):  # an old Pillow or no FreeType: the bitmap font
+        font = ImageFont.load_default()
+    for title, ax, depth in views:
+        def screen(p, ax=ax, depth=depth):
+            q = p - centre
+            return np.stack([q @ ax * scale + W * ss / 2, -q[:, 1] * scale + H * ss / 2, q @ depth], 1)
+
+        light = depth + np.array([0.0, 0.5, 0.0]) + 0.3 * ax
+        light /= np.linalg.norm(light)
+        shade = 0.35 + 0.65 * np.abs(n @ light)
+        img, _ = rasterize(screen(V), F, (W * ss, H * ss), vcol, shade)
+        im = Image.fromarray((img * 255).round().astype(np.uint8)).resize((W, H), Image.Resampling.BOX)
+        draw = ImageDraw.Draw(im)
+        pj = screen(Jp)[:, :2] / ss
+        for j in range(1, len(par)):
+            a, b = tuple(pj[par[j]]), tuple(pj[j])
+            draw.line([a, b], fill=(0, 0, 0), width=5)
+            draw.line([a, b], fill=tuple(int(255 * c * 0.8) for c in pal[j - 1]), width=3)
+        for x, y in pj:
+            draw.ellipse([x - 3.5, y - 3.5, x + 3.5, y + 3.5], fill=(255, 255, 255), outline=(0, 0, 0))
+        draw.text((8, 6), title, fill=(0, 0, 0), font=font)
+        if title == "front":  # which side is which, as the glTF names say (.L at +x)
+            draw.text((W - 60, 6), "L (+x)", fill=(0, 0, 0), font=font)
+            draw.text((8, 22), "R (-x)", fill=(0, 0, 0), font=font)
+        panels.append(np.asarray(im))
+    out = np.concatenate([panels[0], np.full((H, 2, 3), 160, np.uint8), panels[1]], axis=1)
+    if path is not None:
+        save_png(path, out)
+    return out

@@ -72,7 +72,7 @@ _DT = {
     gl.UNSIGNED_SHORT: np.uint16,
     gl.UNSIGNED_INT: np.uint32,
 }
-_NC = {"SCALAR": 1, "VEC3": 3, "VEC4": 4, "MAT4": 16}
+_NC = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}
 
 
 def _acc(g, blob, i):
@@ -351,3 +351,162 @@ def test_retargeted_demo_walk_exports_a_valid_animated_rig(tmp_path, validator):
     g, blob = _load(p)
     times = _acc(g, blob, g.animations[0].samplers[0].input)
     assert len(times) == 600 and times[-1] == pytest.approx(599 / 120, rel=1e-6)
+
+
+# --------------------------------------------------------------------------- sides and the look
+
+
+def test_side_names_put_dot_L_at_plus_x():
+    """The character faces +z with y up, so its left is +x: Blender's ``.L`` goes there."""
+    from rigjax.io.gltf import side_names
+
+    for t in ("human", "quadruped", "horse", "centaur"):
+        s = load_skeleton(t)
+        out = side_names(s.names, s.positions)
+        assert len(set(out)) == len(out)
+        for n, p, orig in zip(out, s.positions, s.names, strict=True):
+            if n.endswith(".L"):
+                assert p[0] > 0, (t, orig, n)
+            elif n.endswith(".R"):
+                assert p[0] < 0, (t, orig, n)
+            else:
+                assert abs(p[0]) < 1e-9 and n == orig
+        # each .L has its .R mirror image
+        pos = {n: p for n, p in zip(out, s.positions, strict=True)}
+        for n in out:
+            if n.endswith(".L"):
+                np.testing.assert_allclose(pos[n[:-2] + ".R"], pos[n] * [-1, 1, 1])
+    human = dict(zip(load_skeleton("human").names, side_names(*_np(load_skeleton("human"))), strict=True))
+    assert human["lhand"] == "hand.R" and human["rhand"] == "hand.L" and human["hips"] == "hips"
+
+
+def _np(s):
+    return s.names, s.positions
+
+
+def _textured_tube(tmp_path, seam=True):
+    """A tube OBJ with a UV seam (the first column's vertices carry u = 0 and u = 1), an MTL and a PNG."""
+    from PIL import Image
+
+    v, f = _tube(n_rings=9, n_around=8)
+    n_around, n_rings = 8, 9
+    # vt: a grid of (n_around + 1) columns per ring; the caps use vt 0
+    vt = [[k / n_around, i / (n_rings - 1)] for i in range(n_rings) for k in range(n_around + 1)]
+    corner_vt = np.zeros_like(f)
+    for t, tri in enumerate(f):
+        for c, vi in enumerate(tri):
+            if vi >= n_rings * n_around:
+                corner_vt[t, c] = 0
+                continue
+            i, k = divmod(int(vi), n_around)
+            ks = [divmod(int(x), n_around)[1] for x in tri if x < n_rings * n_around]
+            if seam and k == 0 and max(ks) == n_around - 1:
+                k = n_around  # the far side of the seam
+            corner_vt[t, c] = i * (n_around + 1) + k
+    png = tmp_path / "skin.png"
+    Image.fromarray(np.arange(4 * 4 * 3, dtype=np.uint8).reshape(4, 4, 3) * 5).save(png)
+    (tmp_path / "tube.mtl").write_text("newmtl skin\nKd 0.8 0.8 0.8\nmap_Kd skin.png\n")
+    lines = ["mtllib tube.mtl"] + [f"v {x:.17g} {y:.17g} {z:.17g}" for x, y, z in v]
+    lines += [f"vt {a:.17g} {b:.17g}" for a, b in vt] + ["usemtl skin"]
+    for tri, tv in zip(f, corner_vt, strict=True):
+        lines.append("f " + " ".join(f"{a + 1}/{b + 1}" for a, b in zip(tri, tv, strict=True)))
+    (tmp_path / "tube.obj").write_text("\n".join(lines) + "\n")
+    return tmp_path / "tube.obj", v, f, np.array(vt), corner_vt, png.read_bytes()
+
+
+def _write_from_mesh(path, m, bw, names=NAMES):
+    """What Rig.to_gltf does for a mesh with an appearance, on the test chain."""
+    from rigjax.io.gltf import vertex_normals
+
+    a = m.appearance
+    V_in = m.input_arrays[0]
+    w = m.to_input_order(bw, fill="nearest")[a.vertex]
+    normals = m.to_input_order(vertex_normals(m.input_vertices, m.faces), fill="nearest")[a.vertex]
+    return write_rig_glb(
+        path, V_in[a.vertex], a.faces, REST, PARENTS, names, w, normals=normals, uv=a.uv,
+        face_material=a.material, materials=a,
+    )
+
+
+def test_obj_mtl_texture_survives_into_the_glb(tmp_path):
+    from rigjax.mesh import load_mesh
+
+    obj, v, f, vt, corner_vt, png = _textured_tube(tmp_path)
+    m = load_mesh(obj)
+    assert m.n_vertices == len(v)  # the geometry is welded as before: the seam is no crease
+    a = m.appearance
+    assert a is not None and len(a.images) == 1 and a.images[0] == (png, "image/png")
+    n_pairs = len({(int(x), int(y)) for x, y in zip(f.ravel(), corner_vt.ravel(), strict=True)})
+    assert len(a.vertex) == n_pairs > len(v)  # split along the seam
+    p = _write_from_mesh(tmp_path / "tube.glb", m, _bone_weights(m.input_vertices, sparse=False))
+    g, blob = _load(p)
+    prim = g.meshes[0].primitives[0]
+    pos = _acc(g, blob, prim.attributes.POSITION)
+    uv = _acc(g, blob, prim.attributes.TEXCOORD_0)
+    faces = _acc(g, blob, prim.indices).reshape(-1, 3)
+    # every corner: the OBJ's position and its vt, flipped to glTF's top-left origin
+    np.testing.assert_allclose(pos[faces], v[f], atol=1e-6)
+    want = vt[corner_vt] * [1, -1] + [0, 1]
+    np.testing.assert_allclose(uv[faces], want, atol=1e-6)
+    # copies of a vertex on the seam move together: the same joints and weights
+    j, w = _acc(g, blob, prim.attributes.JOINTS_0), _acc(g, blob, prim.attributes.WEIGHTS_0)
+    key = {}
+    for k in range(len(pos)):
+        key.setdefault(tuple(pos[k]), []).append(k)
+    seams = [ks for ks in key.values() if len(ks) > 1]
+    assert seams
+    for ks in seams:
+        assert (j[ks] == j[ks[0]]).all() and (w[ks] == w[ks[0]]).all()
+    mat = g.materials[prim.material]
+    tex = g.textures[mat.pbrMetallicRoughness.baseColorTexture.index]
+    img = g.images[tex.source]
+    bv = g.bufferViews[img.bufferView]
+    assert img.mimeType == "image/png" and blob[bv.byteOffset : bv.byteOffset + bv.byteLength] == png
+    assert mat.pbrMetallicRoughness.metallicFactor == 0.0
+
+
+def test_textured_glbs_pass_the_khronos_validator(tmp_path, validator):
+    from rigjax.mesh import load_mesh
+
+    obj = _textured_tube(tmp_path)[0]
+    m = load_mesh(obj)
+    bw = _bone_weights(m.input_vertices, sparse=False)
+    p = _write_from_mesh(tmp_path / "tex.glb", m, bw)
+    report = _validate(validator, p)
+    assert report["issues"]["numErrors"] == 0, _errors(report)
+    assert report["info"]["materialCount"] == 1 and report["info"]["hasTextures"] is True
+
+
+def test_cesium_man_keeps_its_material_and_image(tmp_path, validator):
+    """CesiumMan (a dev model): the same material, sampler and JPEG bytes; its TEXCOORD_0 per corner."""
+    from rigjax.mesh import load_mesh
+
+    path = require_shared("corpus", "rigged", "cesium_man", "CesiumMan.glb")
+    src, src_blob = _load(path)
+    m = load_mesh(path)
+    bw = _bone_weights(m.input_vertices * 1.3, sparse=False)
+    out = _write_from_mesh(tmp_path / "cesium.glb", m, bw)
+    g, blob = _load(out)
+    report = _validate(validator, out)
+    assert report["issues"]["numErrors"] == 0, _errors(report)
+
+    def image_bytes(gg, bb, i):
+        bv = gg.bufferViews[gg.images[i].bufferView]
+        return bytes(bb[(bv.byteOffset or 0) : (bv.byteOffset or 0) + bv.byteLength])
+
+    assert len(g.images) == len(src.images) == 1
+    assert image_bytes(g, blob, 0) == image_bytes(src, src_blob, 0) and g.images[0].mimeType == "image/jpeg"
+    a, b = g.materials[0], src.materials[0]
+    assert a.name == b.name
+    assert a.pbrMetallicRoughness.baseColorFactor == b.pbrMetallicRoughness.baseColorFactor
+    for key in ("wrapS", "wrapT", "minFilter", "magFilter"):
+        assert getattr(g.samplers[0], key) == getattr(src.samplers[0], key)
+    # each output corner has the input corner's texture coordinates, faces in the input's order
+    sp = src.meshes[0].primitives[0]
+    in_uv = _acc(src, src_blob, sp.attributes.TEXCOORD_0)
+    in_f = _acc(src, src_blob, sp.indices).reshape(-1, 3).astype(np.int64)
+    prim = g.meshes[0].primitives[0]
+    out_uv = _acc(g, blob, prim.attributes.TEXCOORD_0)
+    out_f = _acc(g, blob, prim.indices).reshape(-1, 3)
+    assert len(out_f) == len(in_f)
+    np.testing.assert_allclose(out_uv[out_f], in_uv[in_f], atol=1e-6)

@@ -1,6 +1,7 @@
 """End to end: the Python API (rig, Rig, save/load), the CLI and its error handling."""
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -161,3 +162,136 @@ def test_rotated_input_rigs_like_the_upright_one(biped):
     np.testing.assert_allclose(rotation_matrix(("y", -90.0)) @ R, np.eye(3), atol=1e-12)
     with pytest.raises(RigError, match="rotation axis"):
         rotation_matrix(("w", 10.0))
+
+
+# --------------------------------------------------------------------------- a folder that stands alone
+
+
+def _textured_biped_obj(folder, biped):
+    """The biped as an OBJ + MTL + PNG whose back faces use copies of the vertices (welded on
+    intake) and a second set of texture coordinates: a UV seam all around the body."""
+    from PIL import Image
+
+    V, F = biped.vertices, biped.faces
+    back = V[F].mean(1)[:, 2] < 0
+    lo, hi = V.min(0), V.max(0)
+    uv = (V[:, :2] - lo[:2]) / (hi - lo)[:2] * [0.5, 1.0]
+    Fv = np.where(back[:, None], F + len(V), F)  # the back uses the copies
+    Ft = Fv.copy()
+    png = folder / "skin.png"
+    Image.fromarray((np.random.default_rng(0).random((8, 8, 3)) * 255).astype(np.uint8)).save(png)
+    (folder / "body.mtl").write_text("newmtl skin\nKd 1 1 1\nmap_Kd skin.png\n")
+    lines = ["mtllib body.mtl"] + [f"v {x:.17g} {y:.17g} {z:.17g}" for x, y, z in np.concatenate([V, V])]
+    lines += [f"vt {a:.17g} {b:.17g}" for a, b in np.concatenate([uv, uv + [0.5, 0.0]])] + ["usemtl skin"]
+    lines += [f"f {a}/{a} {b}/{b} {c}/{c}" for a, b, c in Fv + 1]
+    (folder / "body.obj").write_text("\n".join(lines) + "\n")
+    vt = np.concatenate([uv, uv + [0.5, 0.0]])
+    return folder / "body.obj", np.concatenate([V, V])[Fv], vt[Ft], png.read_bytes()
+
+
+def _glb_corners(path):
+    import pygltflib as gl
+
+    g = gl.GLTF2().load_binary(str(path))
+    blob = g.binary_blob()
+
+    def acc(i, n):
+        a = g.accessors[i]
+        bv = g.bufferViews[a.bufferView]
+        dt = {gl.FLOAT: np.float32, gl.UNSIGNED_SHORT: np.uint16, gl.UNSIGNED_INT: np.uint32}[a.componentType]
+        start = (bv.byteOffset or 0) + (a.byteOffset or 0)
+        return np.frombuffer(blob, dt, a.count * n, start).reshape(a.count, n)
+
+    prim = g.meshes[0].primitives[0]
+    faces = acc(prim.indices, 1).reshape(-1, 3)
+    img = g.images[g.textures[g.materials[prim.material].pbrMetallicRoughness.baseColorTexture.index].source]
+    bv = g.bufferViews[img.bufferView]
+    return g, acc(prim.attributes.POSITION, 3)[faces], acc(prim.attributes.TEXCOORD_0, 2)[faces], bytes(
+        blob[bv.byteOffset : bv.byteOffset + bv.byteLength]
+    )
+
+
+def test_rig_folder_stands_alone_and_keeps_the_look(biped, tmp_path):
+    """Rig a textured OBJ, delete it (and its MTL and PNG): load_rig and `rigjax animate` still work,
+    with the same weights, texture coordinates and image."""
+    from rigjax.demo import procedural_walk
+    from rigjax.motion import write_bvh
+
+    src = tmp_path / "src"
+    src.mkdir()
+    obj, corner_pos, corner_uv, png = _textured_biped_obj(src, biped)
+    r = rig(obj, "human", joints=biped.joints)
+    assert r.mesh.n_vertices == len(biped.vertices)  # the copies were welded
+    out = r.save(tmp_path / "rig")
+    assert {"mesh.obj", "preview.png", "rig.glb", "attachment.out"} <= {p.name for p in out.iterdir()}
+    _, pos, uv, image = _glb_corners(out / "rig.glb")
+    np.testing.assert_allclose(pos, corner_pos, atol=1e-5)
+    np.testing.assert_allclose(uv, corner_uv * [1, -1] + [0, 1], atol=1e-6)  # glTF's origin: top left
+    assert image == png
+    rows = pinocchio_rows(out / "attachment.out")
+    assert rows == 2 * len(biped.vertices)  # one row per input vertex, as Pinocchio writes them
+    shutil.rmtree(src)
+    back = load_rig(out)
+    np.testing.assert_allclose(back.weights, r.weights, atol=1e-3)
+    np.testing.assert_allclose(back.input_weights, r.input_weights, atol=1e-3)
+    np.testing.assert_allclose(back.joints, r.joints, atol=1e-5)
+    walk = write_bvh(tmp_path / "walk.bvh", procedural_walk(back, n_frames=6))
+    assert main(["animate", str(out), str(walk), "--out", str(tmp_path / "walk.glb")]) == 0
+    g, pos2, uv2, image2 = _glb_corners(tmp_path / "walk.glb")
+    assert g.animations and image2 == png
+    np.testing.assert_allclose(uv2, uv, atol=0)
+    np.testing.assert_allclose(pos2, pos, atol=0)
+
+
+def pinocchio_rows(path):
+    return len([ln for ln in path.read_text().splitlines() if ln.strip()])
+
+
+def test_rig_folder_of_an_auto_template_loads(given_rig, tmp_path):
+    out = given_rig.save(tmp_path / "rig")
+    rep = json.loads((out / "report.json").read_text())
+    rep["skeleton_spec"], rep["source"] = "auto", "/nonexistent/moved.obj"
+    (out / "report.json").write_text(json.dumps(rep))
+    back = load_rig(out)
+    assert back.skeleton.name == "human"
+    np.testing.assert_allclose(back.weights, given_rig.weights, atol=1e-3)
+
+
+def _node_world(g):
+    parent = {c: i for i, n in enumerate(g.nodes) for c in (n.children or [])}
+
+    def world(i):
+        t = np.asarray(g.nodes[i].translation or [0, 0, 0], float)
+        return t if i not in parent else world(parent[i]) + t
+
+    return {n.name: world(i) for i, n in enumerate(g.nodes) if n.mesh is None}
+
+
+def _assert_sides(glb, R=None):
+    import pygltflib as gl
+
+    R = np.eye(3) if R is None else R
+    pos = _node_world(gl.GLTF2().load_binary(str(glb)))
+    L = [n for n in pos if n.endswith(".L")]
+    Rt = [n for n in pos if n.endswith(".R")]
+    assert len(L) == len(Rt) == 7 and {n[:-2] for n in L} == {n[:-2] for n in Rt}
+    for n in L:  # in the rigging frame (y up, facing +z) the character's left is +x
+        assert (R @ pos[n])[0] > (R @ pos[n[:-2] + ".R"])[0], n
+        assert (R @ pos[n])[0] > 0, n
+    assert "hand.L" in pos and "lhand" not in pos
+
+
+def test_glb_bones_are_named_for_their_side(given_rig, tmp_path):
+    out = given_rig.save(tmp_path / "rig")
+    _assert_sides(out / "rig.glb")
+    # skeleton.out keeps Pinocchio's order: lhand (row 14) is at -x for this character
+    rows = np.loadtxt(out / "skeleton.out")
+    assert rows[14, 1] < 0 and rows[17, 1] > 0
+
+
+def test_pinocchio_test_obj_has_dot_L_at_plus_x(tmp_path):
+    from conftest import require_shared
+
+    r = rig(require_shared("corpus", "pinocchio_demo", "test.obj"), "human")
+    out = r.save(tmp_path / "rig")
+    _assert_sides(out / "rig.glb", np.asarray(r.report.get("rotation", np.eye(3))))

@@ -108,3 +108,77 @@ def test_render_motion_poses_every_step():
         default_options().preview, size=(64, 64)))
     assert len(frames) == 3 and fps == 15.0 and frames[0].shape == (64, 64, 3)
     assert np.abs(frames[0].astype(int) - frames[2]).sum() > 0
+
+
+def test_rasterize_matches_brute_force():
+    """Each pixel shows the nearest triangle covering its centre (checked against every face)."""
+    rng = np.random.default_rng(3)
+    W, H = 40, 30
+    P = np.c_[rng.uniform(-5, W + 5, 60), rng.uniform(-5, H + 5, 60), rng.uniform(0, 1, 60)]
+    F = rng.integers(0, 60, (25, 3))
+    F = F[(F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])]
+    cols = rng.uniform(size=(60, 3))
+    _, face = preview.rasterize(P, F, (W, H), cols, np.ones(len(F)), chunk=500)
+    yy, xx = np.mgrid[0:H, 0:W]
+    c = np.c_[xx.ravel() + 0.5, yy.ravel() + 0.5]
+    best = np.full(W * H, -1)
+    zbest = np.full(W * H, -np.inf)
+    for k, (a, b, d) in enumerate(P[F]):
+        M = np.array([[b[0] - a[0], d[0] - a[0]], [b[1] - a[1], d[1] - a[1]]])
+        if abs(np.linalg.det(M)) < 1e-9:
+            continue
+        l1, l2 = np.linalg.solve(M, (c - a[:2]).T)
+        inside = (l1 >= 1e-7) & (l2 >= 1e-7) & (l1 + l2 <= 1 - 1e-7)
+        z = a[2] + l1 * (b[2] - a[2]) + l2 * (d[2] - a[2])
+        win = inside & (z > zbest)
+        best[win], zbest[win] = k, z[win]
+    clear = best >= 0
+    assert clear.sum() > 100
+    assert (face[clear] == best[clear]).mean() > 0.99  # pixels on an edge may go either way
+    assert ((face >= 0) == clear).mean() > 0.98
+
+
+def _sphere(subdivisions):
+    import trimesh
+
+    s = trimesh.creation.icosphere(subdivisions=subdivisions)
+    return np.asarray(s.vertices), np.asarray(s.faces)
+
+
+def test_rig_preview_draws_a_solid_surface_fast(tmp_path):
+    """A 82k-face sphere reads as a disc of the right area in both views (no see-through speckle)."""
+    import time
+
+    V, F = _sphere(6)  # 81,920 faces
+    V = V + [0.0, 1.0, 0.0]
+    joints = np.array([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 2.0, 0.0]])
+    w = np.stack([1.0 - V[:, 1] / 2, V[:, 1] / 2], 1)
+    params = dataclasses.replace(default_options().preview, size=(200, 200))
+    t = time.perf_counter()
+    img = preview.rig_preview(tmp_path / "p.png", V, F, joints, (-1, 0, 1), w, params=params)
+    assert time.perf_counter() - t < 6.0  # about 1 s on one free core
+    assert img.shape == (200, 402, 3) and Image.open(tmp_path / "p.png").size == (402, 200)
+    # the scene spans y in [0, 2] (joints): 0.9 * 200 px for 2 units, so the unit sphere is 45 px across
+    r_px = 0.9 * 200 / 2.0
+    for panel in (img[:, :200], img[:, 202:]):
+        ink = (panel.astype(int).sum(-1) < 3 * 250).sum()
+        assert abs(ink - np.pi * r_px**2) / (np.pi * r_px**2) < 0.06, ink
+
+
+def test_rig_preview_front_view_shows_the_left_on_the_right():
+    """Template frame: the character faces +z, its left is +x: on the image's right in the front view."""
+    V, F = _sphere(3)
+    V = V * 0.3 + [1.0, 0.0, 0.0]  # a blob on the character's left
+    W2, F2 = _sphere(3)
+    V = np.concatenate([V, W2 * 0.3 + [0.0, 0.0, 0.0]])
+    F = np.concatenate([F, F2 + len(W2)])
+    joints = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    w = np.ones((len(V), 1))
+    params = dataclasses.replace(default_options().preview, size=(100, 100))
+    img = preview.rig_preview(None, V, F, joints, (-1, 0), w, params=params)
+    front = img[20:, :100].astype(int).sum(-1) < 3 * 250
+    cols = np.flatnonzero(front.any(0))
+    assert cols.max() > 80 and cols.min() < 30  # centre blob left of the image middle, +x blob right
+    rot = preview.rig_preview(None, V @ np.diag([-1.0, 1.0, -1.0]).T, F, joints * [-1, 1, -1], (-1, 0), w,
+                              rotation=np.diag([-1.0, 1.0, -1.0]), params=params)
+    np.testing.assert_array_equal(rot, img)  # ``rotation`` brings a turned mesh back to the template frame
