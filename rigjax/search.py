@@ -772,7 +772,7 @@ def discrete_embed(
         if res.sites is None and not exact.optimal:
             # The budget ran out before any complete embedding: wider beams still find one fast
             # (an unproved answer, flagged as such, beats an error after the budget).
-            for width in (4 * seed, 16 * seed, 64 * seed):
+            for width in (64, 256, 1024):  # a few times the seed beam's default of 16
                 wide = _beam(pb, width)
                 res.expanded += wide.expanded
                 if wide.sites is not None:

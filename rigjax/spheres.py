@@ -289,6 +289,104 @@ def build_graph(spheres: Spheres, field: DistanceField, params: SpheresParams | 
     return graph_from_edges(C, r, np.concatenate(edges).reshape(-1, 2))
 
 
+def _labels(n: int, edges: np.ndarray) -> np.ndarray:
+    """(n,) connected-component label of each sphere."""
+    e = np.asarray(edges, np.int64).reshape(-1, 2)
+    A = sps.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    return connected_components(A, directed=False)[1]
+
+
+def bridge_components(graph: Graph, field: DistanceField, params: SpheresParams | None = None) -> np.ndarray:
+    """Edges that join the sphere graph's components across small gaps (not in the original).
+
+    A character made of separate parts (head, torso, hands, clothing) that touch or almost touch
+    falls apart into components: Pinocchio's graph only joins intersecting spheres and Gabriel
+    pairs whose segment stays deep inside. A pair (i, j) of spheres in different components is a
+    bridge candidate when ``|ci - cj| < (ri + rj) * bridge_radius_factor + bridge_gap`` and the field
+    along the segment never exceeds ``bridge_gap / 2`` (the segment leaves the volume by at most
+    half the gap: it crosses a contact or a thin slit, not open air). Candidates are taken by
+    increasing sphere-surface gap ``|ci - cj| - ri - rj``, one per merge of two components
+    (Kruskal), so a part hangs where it is closest to the body. Far accessories (a held sword, a hat
+    brim above the head) have gaps large next to the spheres' radii and stay separate.
+
+    Returns (B, 2) int64 edges ``i < j`` (none when ``bridge_radius_factor <= 1`` and
+    ``bridge_gap == 0``: the original's graph).
+    """
+    sp = default_options().spheres if params is None else params
+    factor, gap = float(sp.bridge_radius_factor), float(sp.bridge_gap)
+    C, r, n = graph.centres, graph.radii, graph.n
+    none = np.zeros((0, 2), dtype=np.int64)
+    if n < 2 or (factor <= 1.0 and gap <= 0.0):
+        return none
+    lab = _labels(n, graph.edges)
+    if lab.max() == 0:
+        return none
+    i, j = np.triu_indices(n, k=1)
+    d = np.linalg.norm(C[i] - C[j], axis=1)
+    cand = (lab[i] != lab[j]) & (d < (r[i] + r[j]) * factor + gap)
+    i, j, d = i[cand], j[cand], d[cand]
+    if len(i) == 0:
+        return none
+    t = np.linspace(0.0, 1.0, int(sp.graph_samples))
+    X = C[i][:, None, :] + t[None, :, None] * (C[j] - C[i])[:, None, :]
+    ok = (field.value(X.reshape(-1, 3)).reshape(len(i), -1) <= 0.5 * gap).all(axis=1)
+    i, j, d = i[ok], j[ok], d[ok]
+    order = np.argsort(d - r[i] - r[j], kind="stable")
+    root = np.arange(lab.max() + 1)
+
+    def find(a):
+        while root[a] != a:
+            root[a] = root[root[a]]
+            a = root[a]
+        return a
+
+    out = []
+    for k in order:
+        a, b = find(lab[i[k]]), find(lab[j[k]])
+        if a != b:
+            root[max(a, b)] = min(a, b)
+            out.append((i[k], j[k]))
+    return np.asarray(out, dtype=np.int64).reshape(-1, 2)
+
+
+def small_components(graph: Graph, params: SpheresParams | None = None) -> np.ndarray:
+    """(n,) bool, spheres of components whose volume (sum of r^3) is below
+    ``drop_component_fraction`` of the largest component's (buttons, eyes, loose props); these are
+    dropped from the graph (not in the original)."""
+    sp = default_options().spheres if params is None else params
+    frac = float(sp.drop_component_fraction)
+    if graph.n == 0 or frac <= 0:
+        return np.zeros(graph.n, dtype=bool)
+    lab = _labels(graph.n, graph.edges)
+    vol = np.bincount(lab, weights=graph.radii**3)
+    return vol[lab] < frac * vol.max()
+
+
+def join_parts(spheres: Spheres, graph: Graph, field: DistanceField, params: SpheresParams | None = None):
+    """The graph with :func:`bridge_components`' bridges added and :func:`small_components` dropped.
+
+    Returns (Spheres kept, Graph over them, dict ``bridges``, ``dropped_spheres``,
+    ``components_before``). Sphere order (decreasing radius) is kept.
+    """
+    bridges = bridge_components(graph, field, params)
+    edges = np.concatenate([graph.edges, bridges]) if len(bridges) else graph.edges
+    info = {"bridges": len(bridges), "dropped_spheres": 0,
+            "components_before": int(_labels(graph.n, graph.edges).max() + 1) if graph.n else 0}
+    if len(bridges):
+        graph = graph_from_edges(graph.centres, graph.radii, edges)
+    drop = small_components(graph, params)
+    if drop.any():
+        keep = np.flatnonzero(~drop)
+        new = np.full(graph.n, -1, dtype=np.int64)
+        new[keep] = np.arange(len(keep))
+        e = new[graph.edges]
+        e = e[(e >= 0).all(axis=1)]
+        spheres = Spheres(spheres.centres[keep], spheres.radii[keep])
+        graph = graph_from_edges(spheres.centres, spheres.radii, e)
+        info["dropped_spheres"] = int(drop.sum())
+    return spheres, graph, info
+
+
 @dataclass(frozen=True, eq=False)
 class Discretization:
     """Everything the discretization produces.
@@ -301,7 +399,8 @@ class Discretization:
     graph : Graph.
     timings : dict, seconds per stage: ``distfield``, ``medial``, ``pack``, ``graph``.
     counts : dict, ``octree_nodes``, ``octree_leaves``, ``octree_maxlevel``, ``exact_queries``,
-        ``medial``, ``spheres``, ``edges``, ``graph_components``.
+        ``medial``, ``spheres`` (kept), ``edges``, ``graph_components`` (after joining parts),
+        ``graph_components_before`` (Pinocchio's graph), ``bridges``, ``dropped_spheres``.
     """
 
     field: DistanceField
@@ -320,7 +419,8 @@ def discretize(
     medial: MedialParams | None = None,
     spheres: SpheresParams | None = None,
 ) -> Discretization:
-    """Distance field, medial samples, sphere packing and graph of a normalized mesh.
+    """Distance field, medial samples, sphere packing and graph of a normalized mesh; the graph's
+    separate parts are then joined across small gaps and tiny components dropped (:func:`join_parts`).
 
     ``field``, ``medial``, ``spheres``: the parameters of each step (default the sections of
     :func:`rigjax.params.default_options`).
@@ -336,6 +436,7 @@ def discretize(
     packed = pack_spheres(samples, params=spheres)
     t3 = time.perf_counter()
     graph = build_graph(packed, dist, spheres)
+    packed, graph, joined = join_parts(packed, graph, dist, spheres)
     t4 = time.perf_counter()
     timings.update(distfield=t1 - t0, medial=t2 - t1, pack=t3 - t2, graph=t4 - t3)
     st = dist.stats
@@ -350,5 +451,8 @@ def discretize(
         "spheres": len(packed),
         "edges": len(graph.edges),
         "graph_components": int(connected_components(A, directed=False)[0]) if n else 0,
+        "graph_components_before": joined["components_before"],
+        "bridges": joined["bridges"],
+        "dropped_spheres": joined["dropped_spheres"],
     }
     return Discretization(dist, samples, packed, graph, timings, counts)

@@ -176,7 +176,9 @@ def test_run_eval_rows_and_failures(monkeypatch, capsys, tmp_path):
 
 # ----------------------------------------------------------------------------- configs
 
-CONFIGS = sorted(packaged("correspondence").glob("*.toml"))
+# The rigged/ corpus's configs (those of rigged_more/ carry corpus = "rigged_more": tests/test_real.py).
+CONFIGS = [p for p in sorted(packaged("correspondence").glob("*.toml"))
+           if tomllib.loads(p.read_text()).get("corpus", "rigged") == "rigged"]
 RIGGED = CORPUS / "rigged"
 
 

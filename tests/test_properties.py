@@ -177,6 +177,6 @@ def test_the_command_keeps_its_promise(tmp_path_factory, capsys, seed, scale, of
         for name in ("skeleton.out", "attachment.out", "rig.glb", "report.json"):
             assert (out / name).is_file()
         w = np.loadtxt(out / "attachment.out", ndmin=2)
-        assert np.all(np.isfinite(w)) and np.allclose(w.sum(1), 1, atol=1e-4)
+        assert np.all(np.isfinite(w)) and np.allclose(w.sum(1), 1, atol=2e-3)  # 4 decimals per entry
     assert not list(d.glob(".rigjax-tmp-*"))
     assert hashlib.sha256(mesh.read_bytes()).hexdigest() == before

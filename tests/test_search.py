@@ -234,11 +234,12 @@ def test_out_of_budget_returns_a_valid_embedding_not_proved(seed):
     # enough budget: proved, the exhaustive minimum
     e = search.discrete_embed(g, red, params=dataclasses.replace(PARAMS_SMALL, exact_seed_beam=1))
     assert e.report["optimal"] is True and e.penalty == pytest.approx(best, rel=1e-12, abs=1e-15)
-    # no incumbent and no budget: nothing found, the error says why
-    with pytest.raises(EmbeddingError, match="search budget"):
-        search.discrete_embed(
-            g, red, params=dataclasses.replace(PARAMS_SMALL, exact_seed_beam=0, exact_time_limit=1e-12)
-        )
+    # no incumbent when the budget ends: wider beams still give an embedding, flagged not proved
+    e = search.discrete_embed(
+        g, red, params=dataclasses.replace(PARAMS_SMALL, exact_seed_beam=0, exact_time_limit=1e-12)
+    )
+    assert e.report["optimal"] is False and str(e.report["fallback"]).startswith("beam")
+    assert e.penalty >= best - 1e-12 and e.report["lower_bound"] <= best + 1e-12
 
 
 def test_embedding_params_change_the_result():

@@ -379,7 +379,7 @@ def test_skin_params_reach_every_entry_point():
     np.testing.assert_array_equal(W0, Wd)
     # A cone no offset can enter (dot > 1) rejects every walk: no vertex sees a bone, and the whole
     # capsule falls back to its nearest bones.
-    blind = dataclasses.replace(SKIN, cone_dot=1.0)
+    blind = dataclasses.replace(SKIN, cone_dot=1.5)  # beyond any cosine (the schema would refuse it)
     _, rep = heat_mask(mesh.vertices, mesh.faces, J, P, params=blind)
     assert rep0["walks"] > 0 and rep0["fallback_components"] == 0
     assert rep["walks"] == 0 and rep["no_visible_bone"] == mesh.n_vertices and rep["fallback_components"] == 1

@@ -25,6 +25,10 @@ from rigjax.spheres import (
 )
 
 TOL = default_options().field.tolerance
+# Pinocchio's own graph: no bridges between components, nothing dropped (rigjax.spheres.join_parts).
+ORIGINAL_SPHERES = dataclasses.replace(
+    default_options().spheres, bridge_radius_factor=1.0, bridge_gap=0.0, drop_component_fraction=0.0
+)
 DEFAULT_REFERENCE = ["test", "cheb", "Model1", "Model8"]
 SLOW_REFERENCE = ["Model2", "Model3", "Model4", "Model5", "Model6", "Model7"]
 
@@ -58,7 +62,7 @@ def _reference_disc(name: str):
     E = np.loadtxt(ref / f"{name}_graph_edges.txt", dtype=np.int64).reshape(-1, 2)
     line = next(x for x in (ref / f"{name}_log.txt").read_text().splitlines() if x.startswith("STATS"))
     stats = {k: int(v) for k, v in re.findall(r"(\w+)=(\d+)", line)}
-    return discretize(mesh), S, E, stats
+    return discretize(mesh, spheres=ORIGINAL_SPHERES), S, E, stats
 
 
 def _components(n, edges):

@@ -1,0 +1,229 @@
+"""Real game characters (issue 11): rig each humanoid / quadruped with its template, upright as its
+correspondence says, and say per model whether it rigged, whether it is right, its CD metrics and
+the rig's verdict.
+
+Models: every ``configs/correspondence/*.toml`` whose ground truth lies in a corpus of the split
+(dev: ``rigged_more/`` plus the dev models of ``rigged/`` in ``configs/splits.toml``; test:
+``rigged_test/`` plus the test models of ``rigged/``; the test split is for the final figure only,
+never for tuning).
+
+Right: the predicted head, hands and feet (humans: ``head, lhand, rhand, lfoot, rfoot``, a foot the
+rig has no toe joint for falls back to the ankle; quadrupeds: ``head`` and the four feet) each lie
+within ``--tol`` (default 10%) of the character's size (``L``, the longest bounding-box side) of
+the artist's mapped joint, of a bone of its subtree (fingers, toes, head top), or of the segment
+from that joint to the centroid of the skin its subtree carries (dominant weight): the template's
+hand and foot are leaves placed at the extremity and its head a fat joint near the head's centre,
+where the artist's joints sit at the wrist, ankle and skull base.
+
+    python benchmarks/bench_real.py [--split dev] [--models NAME ...] [--tol 0.10] [--json out.json]
+        [--config user.toml]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import rigjax
+from rigjax._cache import enable_compilation_cache
+from rigjax._config import packaged, read_toml, splits
+from rigjax.errors import RigError
+from rigjax.evaluate import correspondence_config, evaluate_rig, load_ground_truth
+from rigjax.geometry import point_segment_distances
+
+ROOT = Path(__file__).resolve().parent.parent
+SHARED = ROOT.parent / "shared"
+
+#: Template joints checked for "right" (a tuple is a preference order: first mapped one is used).
+ENDS = {
+    "human": ["head", "lhand", "rhand", ("lfoot", "lankle"), ("rfoot", "rankle")],
+    "quadruped": ["head", "lffoot", "rffoot", "lhfoot", "rhfoot"],
+}
+SPLIT_CORPORA = {"dev": ("rigged_more",), "test": ("rigged_test",)}
+
+
+def split_models(split: str) -> list[str]:
+    """Models of the split that have a correspondence config with a template."""
+    rigged = set(splits()[split].get("rigged", []))
+    out = []
+    for path in sorted(packaged("correspondence").glob("*.toml")):
+        cfg = read_toml(path)
+        corpus = cfg.get("corpus", "rigged")
+        if not cfg.get("template"):
+            continue
+        if corpus in SPLIT_CORPORA[split] or (corpus == "rigged" and path.stem in rigged):
+            out.append(path.stem)
+    return out
+
+
+def _subtree_segments(gt, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """(K, 3) A, (K, 3) B: the mapped joint as a point, every bone of its subtree (all joints), and
+    the segment from the joint to the centroid of the skin its subtree carries (dominant weight)."""
+    names = list(gt.all_names)
+    parents = _all_parents(gt)
+    i = names.index(name)
+    members, frontier = {i}, [i]
+    while frontier:
+        kids = [k for k, p in enumerate(parents) if p in frontier]
+        members.update(kids)
+        frontier = kids
+    P = gt.all_joints
+    A = [P[i]]
+    B = [P[i]]
+    for k in members:
+        if k != i and parents[k] in members:
+            A.append(P[parents[k]])
+            B.append(P[k])
+    cols = [c for c, n in enumerate(gt.names) if names.index(n) in members]
+    W = gt.weights
+    if cols and len(W):
+        dom = np.argmax(W, axis=1)
+        carried = np.isin(dom, cols) & (W.sum(axis=1) > 0)
+        if carried.any():
+            A.append(P[i])
+            B.append(gt.vertices[carried].mean(axis=0))
+    return np.array(A), np.array(B)
+
+
+_PARENTS: dict[str, list[int]] = {}
+
+
+def _all_parents(gt) -> list[int]:
+    """Parents over ``gt.all_names`` (from the skeleton file next to the ground truth's mesh)."""
+    if gt.model not in _PARENTS:
+        cfg = correspondence_config(gt.model)
+        corpus = Path(gt.mesh_path).parents[1]
+        js = json.loads((corpus / cfg["gt_skeleton"]).read_text())["skins"][0]["joints"]
+        names = [j["name"] for j in js]
+        _PARENTS[gt.model] = [names.index(j["parent"]) if j.get("parent") else -1 for j in js]
+    return _PARENTS[gt.model]
+
+
+def end_errors(joints, names, gt, template: str) -> dict[str, float]:
+    """{template joint: distance in % of L to the mapped artist joint or a bone of its subtree}."""
+    idx = {n: k for k, n in enumerate(names)}
+    out = {}
+    for spec in ENDS[template]:
+        cands = spec if isinstance(spec, tuple) else (spec,)
+        t = next((c for c in cands if gt.correspondence.get(c)), None)
+        if t is None:
+            continue
+        A, B = _subtree_segments(gt, gt.correspondence[t])
+        d = point_segment_distances(np.asarray(joints[idx[t]])[None], A, B).min()
+        out[t] = float(100.0 * d / gt.L)
+    return out
+
+
+def verdict_text(report: dict) -> str:
+    v = report.get("verdict")
+    if v is None:
+        return "-"
+    if isinstance(v, dict):
+        for k in ("level", "verdict", "status", "label"):
+            if k in v:
+                return str(v[k])
+        return json.dumps(v)[:40]
+    return str(v)
+
+
+def rig_one(model: str, tol: float, config) -> dict:
+    row: dict = {"model": model}
+    t0 = time.perf_counter()
+    try:
+        gt = load_ground_truth(model, shared_corpus(model))
+        row["template"] = gt.template
+        # Upright as the correspondence says: its rotation, or the frame as given (no automatic search).
+        R = np.eye(3) if gt.input_rotation is None else gt.input_rotation
+        r = rigjax.rig(gt.mesh_path, gt.template, config=config, rotate=R)
+        weights = np.asarray(r.weights, dtype=np.float64)
+        idx = np.asarray(r.mesh.input_to_mesh, dtype=np.int64)
+        pw = np.where(idx[:, None] >= 0, weights[np.maximum(idx, 0)], 0.0)
+        ev = evaluate_rig(r.joints, r.parents, r.names, pw, gt)
+        ends = end_errors(np.asarray(r.joints), r.names, gt, gt.template)
+        row.update(
+            status="rigged", cd_j2j=ev["cd_j2j"], cd_j2b=ev["cd_j2b"], cd_b2b=ev["cd_b2b"], ends=ends,
+            worst_end=max(ends, key=ends.get) if ends else None,
+            right=bool(ends) and max(ends.values()) <= 100.0 * tol, verdict=verdict_text(r.report),
+            components=(r.report.get("counts") or {}).get("graph_components"),
+            joints=np.asarray(r.joints).tolist(), names=list(r.names),
+        )
+    except RigError as e:
+        row.update(status="error", error=f"{type(e).__name__}: {str(e).splitlines()[0]}", right=False)
+    row["seconds"] = time.perf_counter() - t0
+    return row
+
+
+def shared_corpus(model: str) -> Path:
+    return SHARED / "corpus" / correspondence_config(model).get("corpus", "rigged")
+
+
+def _f(x, spec="6.2f"):
+    return "-".rjust(int(spec.rstrip("df").split(".")[0])) if x is None else format(x, spec)
+
+
+def table(rows: list[dict], tol: float) -> str:
+    head = f"{'model':<32s} {'tmpl':<5s} {'comp':>4s} {'right':<5s} {'CD-J2J':>6s} {'J2B':>6s} {'B2B':>6s} " \
+           f"{'worst end':<16s} {'verdict':<10s} {'s':>5s}  status"
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        worst = "-"
+        if r.get("worst_end"):
+            worst = f"{r['worst_end']} {r['ends'][r['worst_end']]:.1f}%"
+        lines.append(
+            f"{r['model']:<32s} {str(r.get('template', '-'))[:5]:<5s} {_f(r.get('components'), '4d')} "
+            f"{('yes' if r['right'] else 'no'):<5s} {_f(r.get('cd_j2j'))} {_f(r.get('cd_j2b'))} "
+            f"{_f(r.get('cd_b2b'))} {worst:<16s} {str(r.get('verdict', '-')):<10s} {r['seconds']:5.0f}  "
+            f"{r['status'] if r['status'] != 'error' else r['error']}"
+        )
+    lines.append("-" * len(head))
+    for t in ("human", "quadruped", None):
+        sel = [r for r in rows if t is None or r.get("template") == t]
+        ok = [r for r in sel if r["status"] == "rigged"]
+        med = statistics.median([r["cd_j2j"] for r in ok]) if ok else float("nan")
+        lines.append(
+            f"{t or 'all':<10s}: {len(sel)} models, {len(ok)} rigged, {sum(r['right'] for r in sel)} right "
+            f"(ends within {100 * tol:.0f}% of L), median CD-J2J of the rigged {med:.2f}"
+        )
+    return "\n".join(lines)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--split", choices=("dev", "test"), default="dev",
+                    help="dev (default) for development; test only for the final figure")
+    ap.add_argument("--models", nargs="*", help="only these models (must belong to the split)")
+    ap.add_argument("--tol", type=float, default=0.10, help="'right' tolerance, fraction of L (default 0.10)")
+    ap.add_argument("--config", help="user TOML passed to rigjax.rig")
+    ap.add_argument("--json", help="write the rows to this JSON file")
+    args = ap.parse_args()
+    if not (SHARED / "corpus").is_dir():
+        print("needs ../shared/corpus (the rigged corpora)", file=sys.stderr)
+        return 2
+    enable_compilation_cache()
+    models = split_models(args.split)
+    if args.models:
+        bad = sorted(set(args.models) - set(models))
+        if bad:
+            print(f"not models of the {args.split} split: {' '.join(bad)}", file=sys.stderr)
+            return 2
+        models = [m for m in models if m in args.models]
+    rows = []
+    for m in models:
+        rows.append(rig_one(m, args.tol, args.config))
+        r = rows[-1]
+        print(f"  {m}: {r['status']} {'right' if r['right'] else 'wrong'} ({r['seconds']:.0f} s)",
+              file=sys.stderr, flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1, default=float) + "\n")
+    print(table(rows, args.tol))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
