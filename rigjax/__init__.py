@@ -25,7 +25,7 @@ _EXPORTS = {
     "enable_compilation_cache": "_cache",
 }
 _SUBMODULES = {
-    "deform", "demo", "errors", "evaluate", "field", "geometry", "graph", "io", "learn", "mesh",
+    "batch", "deform", "demo", "errors", "evaluate", "field", "geometry", "graph", "io", "learn", "mesh",
     "motion", "params", "penalties", "pipeline", "preview", "procedural", "refine", "search",
     "skeleton", "skin", "spheres",
 }

@@ -25,6 +25,11 @@ def _start() -> None:
 
 def _cmd_rig(args) -> int:
     _start()
+    from .batch import is_batch
+
+    if is_batch(args.mesh):
+        return _rig_batch(args)
+    args.mesh = args.mesh[0]
     from .io.pinocchio import read_skeleton_out
     from .params import default_options
     from .pipeline import check_output_folder, rig
@@ -58,6 +63,33 @@ def _cmd_rig(args) -> int:
             file=sys.stderr,
         )
     return 3 if args.strict and v.get("status") == "doubtful" else 0
+
+
+def _rig_batch(args) -> int:
+    """``rigjax rig`` with several meshes, a folder or a pattern: ``--out DIR/<stem>/`` each."""
+    from .batch import rig_many
+    from .pipeline import check_output_folder
+
+    check_output_folder(args.out)
+    if args.joints:
+        raise RigError("--joints gives the joints of one mesh: rig one mesh with it")
+    rows = rig_many(
+        args.mesh, args.out, jobs=args.jobs, scheduler=args.scheduler, skeleton=args.skeleton,
+        config=args.config, hints=_parse_hints(args.hint), beam_width=args.beam_width,
+        rotate=_parse_rotate(args.rotate), up=args.up, forward=args.forward, verbose=not args.quiet,
+    )
+    failed = [r["name"] for r in rows if r["status"] == "error"]
+    doubtful = sum(r["status"] == "doubtful" for r in rows)
+    summary = Path(args.out) / "summary.json"
+    if failed:
+        print(f"rigjax rig: error: {len(failed)} of {len(rows)} failed: {', '.join(failed)} (see {summary})",
+              file=sys.stderr)
+        return 1
+    if not args.quiet:
+        skipped = sum(bool(r.get("skipped")) for r in rows)
+        print(f"rigged {len(rows)} meshes ({skipped} already done, {doubtful} doubtful) -> {summary}",
+              file=sys.stderr)
+    return 3 if args.strict and doubtful else 0
 
 
 def _parse_hints(items: list[str] | None) -> dict | None:
@@ -133,7 +165,8 @@ def _cmd_eval(args) -> int:
     _start()
     from .evaluate import run_eval
 
-    return run_eval(args.split, skeleton=args.skeleton, config=args.config, out=args.out)
+    return run_eval(args.split, skeleton=args.skeleton, config=args.config, out=args.out,
+                    jobs=args.jobs, scheduler=args.scheduler)
 
 
 def _cmd_learn(args) -> int:
@@ -144,12 +177,28 @@ def _cmd_learn(args) -> int:
     return 0
 
 
+def _batch_flags(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument(
+        "--jobs", type=_positive_int, default=None, metavar="N",
+        help=f"worker processes for {what} (default: one per core; 1 = in this process)",
+    )
+    p.add_argument(
+        "--scheduler", metavar="ADDRESS",
+        help=f"run {what} on a Dask cluster (tcp://host:8786), or local:N for a LocalCluster of N "
+        "workers (needs the cluster extra)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rigjax", description="Automatic rigging of 3D characters.")
     sub = p.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("rig", help="rig a mesh: skeleton.out, attachment.out, rig.glb, report.json")
-    r.add_argument("mesh", help="mesh file (.obj .off .ply .stl .glb .gltf)")
+    r.add_argument(
+        "mesh", nargs="+",
+        help="mesh file (.obj .off .ply .stl .glb .gltf); several, a folder or a glob pattern rig a "
+        "batch into --out/<mesh stem>/ with --out/summary.json (resumable: done ones are skipped)",
+    )
     r.add_argument(
         "--skeleton", default="auto",
         help="auto (default: the best built-in template) | human | quadruped | horse | centaur "
@@ -176,6 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--strict", action="store_true",
         help="exit with status 3 when the rig is doubtful (files are still written)",
     )
+    _batch_flags(r, "a batch")
     r.add_argument("-q", "--quiet", action="store_true", help="no stage timings on stderr")
     r.set_defaults(func=_cmd_rig)
 
@@ -199,6 +249,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--skeleton", default=None, help="override the template of every model")
     e.add_argument("--config", help="TOML with penalty weights and stage overrides")
     e.add_argument("--out", help="write the table as JSON here")
+    _batch_flags(e, "the models")
     e.set_defaults(func=_cmd_eval)
 
     lrn = sub.add_parser("learn", help="relearn penalty weights; writes a weights TOML")

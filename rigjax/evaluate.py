@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from . import pipeline
+from . import batch, pipeline
 from ._config import packaged, read_toml, splits
 from .errors import ConfigError, RigError
 from .geometry import axis_vector, rotation_about_axis
@@ -63,9 +63,12 @@ def shared_root(shared: str | Path | None = None, *, dev_fallback: bool = False)
     raise ConfigError(f"where is the shared data? pass its folder or set ${SHARED_ENV}")
 
 
-def rigged_corpus(shared: str | Path | None = None, *, dev_fallback: bool = False) -> Path:
-    """The rigged ground-truth corpus ``<shared>/corpus/rigged`` (see :func:`shared_root`)."""
-    return shared_root(shared, dev_fallback=dev_fallback) / "corpus" / "rigged"
+def rigged_corpus(
+    shared: str | Path | None = None, *, dev_fallback: bool = False, name: str = "rigged"
+) -> Path:
+    """A rigged ground-truth corpus ``<shared>/corpus/<name>`` (see :func:`shared_root`): ``rigged``
+    (default), ``rigged_more`` (dev) or ``rigged_test`` (test)."""
+    return shared_root(shared, dev_fallback=dev_fallback) / "corpus" / name
 
 
 # --------------------------------------------------------------------------- ground truth
@@ -148,14 +151,15 @@ def load_ground_truth(
         paths, template and joint map are used; without one (``spider``, ``rigged_simple``) the
         folder's single ``*.skeleton.json`` / ``*.bind.obj`` / ``*.weights.npz`` are read and
         ``template`` is None.
-    corpus : the ``rigged/`` folder (default :func:`rigged_corpus`: ``$RIGJAX_SHARED/corpus/rigged``).
+    corpus : the corpus folder (default :func:`rigged_corpus` named by the config's ``corpus`` key,
+        ``rigged`` when it has none: ``$RIGJAX_SHARED/corpus/rigged``).
     gt_select : ``"weighted"`` (joints with skin weights), ``"weighted_or_rigid"`` (also joints
         carrying rigid parts) or ``"all"``; default from the config, else ``params.gt_select``.
     params : :class:`~rigjax.params.EvalParams`, default ``default_options().eval``.
     """
-    root = Path(corpus) if corpus is not None else rigged_corpus()
     cfg_path = _correspondence_path(model)
     cfg = read_toml(cfg_path) if cfg_path.exists() else {}
+    root = Path(corpus) if corpus is not None else rigged_corpus(name=str(cfg.get("corpus", "rigged")))
     folder = root / model
     if not folder.is_dir():
         raise ConfigError(f"{folder}: no such ground-truth model folder")
@@ -341,6 +345,28 @@ def _row_summary(row: dict) -> dict:
     return pipeline._jsonable(row)
 
 
+def _eval_model(task) -> dict[str, Any]:
+    """One model of :func:`run_eval` (a top-level function: it runs in a worker too):
+    ``(model, corpus, skeleton, config, eval params)`` -> its table row."""
+    model, corpus, skeleton, config, eval_params = task
+    row: dict[str, Any] = {"model": model}
+    try:
+        gt = load_ground_truth(model, corpus, params=eval_params)
+        sk = skeleton or gt.template
+        if sk is None:
+            row["status"] = "skipped: no template (no correspondence config)"
+            return row
+        r = pipeline.rig(gt.mesh_path, sk, config=config, rotate=gt.input_rotation)
+        weights = np.asarray(r.weights, dtype=np.float64)
+        idx = np.asarray(r.mesh.input_to_mesh, dtype=np.int64)
+        pw = np.where(idx[:, None] >= 0, weights[np.maximum(idx, 0)], 0.0)
+        row.update(evaluate_rig(r.joints, r.parents, r.names, pw, gt, params=eval_params))
+        row["status"] = "ok"
+    except RigError as e:
+        row["status"] = f"FAILED {type(e).__name__}: {e}"
+    return row
+
+
 def run_eval(
     split: str,
     skeleton=None,
@@ -348,6 +374,8 @@ def run_eval(
     out: str | Path | None = None,
     *,
     shared: str | Path | None = None,
+    jobs: int | None = 1,
+    scheduler=None,
 ) -> int:
     """Rig every ground-truth model of a split (``configs/splits.toml`` ``[split] rigged``) and
     print the metric table on stdout (``rigjax eval``).
@@ -359,7 +387,9 @@ def run_eval(
         stage sections, :func:`rigjax.params.load_options`), passed to :func:`rigjax.pipeline.rig`;
         its ``[eval]`` section sets the metrics' parameters. out : optional path of a JSON file
         with every row. shared : the shared data root (default ``$RIGJAX_SHARED``, else
-        ``../shared`` of the working directory: a development checkout).
+        ``../shared`` of the working directory: a development checkout). jobs, scheduler : where
+        the models are rigged (:func:`rigjax.batch.run_tasks`): default here, one after another;
+        ``jobs=None`` one worker process per core; ``scheduler`` a Dask address or ``"local:N"``.
 
     Returns
     -------
@@ -371,26 +401,15 @@ def run_eval(
     if split not in sp:
         raise ConfigError(f"configs/splits.toml: no split {split!r}")
     models = list(sp[split].get("rigged", []))
-    rows, failed = [], False
-    for model in tqdm(models, desc=f"eval {split}", unit="model", file=sys.stderr):
-        row: dict[str, Any] = {"model": model}
-        try:
-            gt = load_ground_truth(model, corpus, params=opts.eval)
-            sk = skeleton or gt.template
-            if sk is None:
-                row["status"] = "skipped: no template (no correspondence config)"
-                rows.append(row)
-                continue
-            r = pipeline.rig(gt.mesh_path, sk, config=config, rotate=gt.input_rotation)
-            weights = np.asarray(r.weights, dtype=np.float64)
-            idx = np.asarray(r.mesh.input_to_mesh, dtype=np.int64)
-            pw = np.where(idx[:, None] >= 0, weights[np.maximum(idx, 0)], 0.0)
-            row.update(evaluate_rig(r.joints, r.parents, r.names, pw, gt, params=opts.eval))
-            row["status"] = "ok"
-        except RigError as e:
-            failed = True
-            row["status"] = f"FAILED {type(e).__name__}: {e}"
-        rows.append(row)
+    tasks = [(model, corpus, skeleton, config, opts.eval) for model in models]
+    rows: list[dict[str, Any]] = [{"model": m} for m in models]
+    done = batch.run_tasks(
+        _eval_model, tasks, jobs=jobs, scheduler=scheduler,
+        on_error=lambda t, message: {"model": t[0], "status": f"FAILED {message}"},
+    )
+    for i, row in tqdm(done, total=len(tasks), desc=f"eval {split}", unit="model", file=sys.stderr):
+        rows[i] = row
+    failed = any(str(r.get("status", "")).startswith("FAILED") for r in rows)
     print(format_table(rows))
     if out is not None:
         Path(out).write_text(json.dumps([_row_summary(r) for r in rows], indent=1) + "\n")

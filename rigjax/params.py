@@ -20,8 +20,8 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
-import types
 import typing
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
@@ -37,6 +37,36 @@ __all__ = [
     "VerdictParams", "Weights", "Options",
     "default_options", "load_options", "DISCRETE_NAMES", "REFINE_NAMES",
 ]
+
+class FrozenMap(Mapping):
+    """A read-only, hashable, picklable mapping (table-valued parameters such as cue scales)."""
+
+    __slots__ = ("_data",)
+
+    def __init__(self, data=()):
+        object.__setattr__(self, "_data", dict(data))
+
+    def __getitem__(self, key):
+        return self._data[key]
+
+    def __iter__(self):
+        return iter(self._data)
+
+    def __len__(self):
+        return len(self._data)
+
+    def __hash__(self):
+        return hash(tuple(self._data.items()))
+
+    def __eq__(self, other):
+        return isinstance(other, Mapping) and dict(self) == dict(other)
+
+    def __repr__(self):
+        return f"FrozenMap({self._data!r})"
+
+    def __reduce__(self):
+        return (FrozenMap, (self._data,))
+
 
 DISCRETE_NAMES = ("dist", "global_dot", "sym", "double", "foot", "dup", "dot", "extrem", "disjoint")
 REFINE_NAMES = ("surface", "length", "orientation", "symmetry")
@@ -173,8 +203,8 @@ class ProceduralParams:
 
     segments: int = _c(ge=4, le=512)
     variation: float = _c(ge=0, lt=1)
-    biped: types.MappingProxyType = _c(gt=0)
-    quadruped: types.MappingProxyType = _c(gt=0)
+    biped: FrozenMap = _c(gt=0)
+    quadruped: FrozenMap = _c(gt=0)
 
 
 @dataclass(frozen=True)
@@ -228,8 +258,8 @@ class OrientParams:
 
     yaw_degrees: tuple[float, ...] = _c(ge=-180, le=180)
     beam_width: int = _c(ge=1, le=4096)
-    human_cues: types.MappingProxyType = _c(gt=0)
-    fourleg_cues: types.MappingProxyType = _c(gt=0)
+    human_cues: FrozenMap = _c(gt=0)
+    fourleg_cues: FrozenMap = _c(gt=0)
 
 
 @dataclass(frozen=True)
@@ -238,7 +268,7 @@ class TemplateParams:
     template's median right-rig penalty, and whether scores are normalised by it."""
 
     candidates: tuple[str, ...] = _c()
-    typical_penalty: types.MappingProxyType = _c(gt=0)
+    typical_penalty: FrozenMap = _c(gt=0)
     min_penalty: float = _c(ge=0)
     normalize: bool = _c()
 
@@ -249,7 +279,7 @@ class VerdictParams:
 
     max_penalty: float = _c(gt=0)
     max_penalty_ratio: float = _c(gt=0)
-    max_basis: types.MappingProxyType = _c(ge=0)
+    max_basis: FrozenMap = _c(ge=0)
     min_span: float = _c(ge=0, le=1)
     max_outside: float = _c(ge=0, le=1)
     max_midline_cross: float = _c(ge=0)
@@ -371,7 +401,7 @@ def _value(tp, value, meta, where: str, default=None):
         for i, x in enumerate(out):
             _check_range(x, meta, f"{where}[{i}]")
         return out
-    if tp is types.MappingProxyType:
+    if tp is FrozenMap:
         if not isinstance(value, dict):
             raise ConfigError(f"{where} must be a table, got {value!r}")
         base = dict(default or {})
@@ -381,7 +411,7 @@ def _value(tp, value, meta, where: str, default=None):
             x = _number(v, f"{where}.{k}", False)
             _check_range(x, meta, f"{where}.{k}")
             base[k] = x
-        return types.MappingProxyType(base)
+        return FrozenMap(base)
     raise TypeError(tp)  # pragma: no cover - a field type this module does not know
 
 
@@ -487,7 +517,7 @@ def as_dict(obj) -> dict[str, Any]:
         v = getattr(obj, f.name)
         if dataclasses.is_dataclass(v):
             v = as_dict(v)
-        elif isinstance(v, types.MappingProxyType):
+        elif isinstance(v, FrozenMap):
             v = dict(v)
         elif isinstance(v, tuple):
             v = list(v)

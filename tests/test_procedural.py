@@ -2,7 +2,6 @@
 
 import dataclasses
 import math
-import types
 
 import igl
 import numpy as np
@@ -12,7 +11,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from rigjax import load_skeleton
-from rigjax.params import default_options
+from rigjax.params import FrozenMap, default_options
 from rigjax.procedural import (
     make_biped,
     make_box,
@@ -198,7 +197,7 @@ def test_procedural_params_change_the_character(biped, quadruped):
     """The proportions, the variation and the resolution all come from ProceduralParams."""
     base = default_options().procedural
     legs = dict(base.biped, shin_length=0.6)
-    tall = make_biped(params=dataclasses.replace(base, biped=types.MappingProxyType(legs)))
+    tall = make_biped(params=dataclasses.replace(base, biped=FrozenMap(legs)))
     assert tall.joint("hips")[1] == pytest.approx(biped.joint("hips")[1] + 0.6 - base.biped["shin_length"])
     coarse = make_quadruped(params=dataclasses.replace(base, segments=12))
     assert coarse.params["segments"] == 12 and len(coarse.vertices) < len(quadruped.vertices) / 2
