@@ -525,6 +525,24 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
             found[t.name] = None
     pens = {k: (np.inf if v is None else float(v.penalty)) for k, v in found.items()}
     if not any(np.isfinite(list(pens.values()))):
+        # The screening beam found nothing anywhere: the frame as given, with the full search (its
+        # exact branch and bound finds embeddings a width-16 beam misses on many-part characters).
+        for t in templates:
+            try:
+                emb = discrete_embed(
+                    disc.graph, reduce_skeleton(t), weights, hints=hints_n, params=opts.embedding
+                )
+            except EmbeddingError:
+                continue
+            if R_user is None:  # no frame was compared: the verdict says the frame is unsure
+                choice["front_score"], choice["axis_gap"] = 0.0, 0.0
+            report["orientation"] = {
+                "source": "given" if R_user is not None else "as given (no frame fitted)",
+                "R": R_user if R_user is not None else np.eye(3),
+            }
+            if auto_template:
+                report["templates"] = [{"template": t.name, "penalty": float(emb.penalty), "score": None}]
+            return t, R_user, (base if R_user is not None else m), disc, choice
         names = ", ".join(pens)
         raise EmbeddingError(
             f"{m.source}: no template fits ({names}; every axis frame tried)" if R_user is None
