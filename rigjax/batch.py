@@ -43,6 +43,7 @@ from tqdm import tqdm
 
 from . import pipeline
 from ._cache import enable_compilation_cache
+from ._output import check_output_folder
 from .errors import RigError
 from .mesh import SUPPORTED_SUFFIXES
 from .params import Options, as_dict
@@ -483,7 +484,7 @@ def rig_many(
     meshes = expand_meshes(items)
     if not meshes:
         raise RigError("no meshes to rig")
-    out = pipeline.check_output_folder(out)
+    out = check_output_folder(out)
     # The settings are checked once, here, before any worker starts.
     opts = pipeline.resolve_options(config)
     kwargs = {"hints": pipeline._check_hints(hints), "beam_width": pipeline._check_beam_width(beam_width)}

@@ -23,16 +23,35 @@ def _start() -> None:
     enable_compilation_cache()
 
 
+def _precheck(args) -> None:
+    """The cheap checks of one ``rig`` run, before JAX is imported: a wrong path, configuration,
+    template or output folder is a one-line error at once."""
+    from ._output import check_output_folder
+    from .params import load_options
+    from .skeleton import load_skeleton
+
+    mesh = Path(args.mesh[0])
+    if not mesh.exists():
+        raise RigError(f"{mesh}: no such file")
+    load_options(args.config)
+    if args.skeleton != "auto":
+        load_skeleton(args.skeleton)
+    check_output_folder(args.out)
+
+
 def _cmd_rig(args) -> int:
+    if len(args.mesh) == 1 and not any(c in args.mesh[0] for c in "*?[") and not Path(args.mesh[0]).is_dir():
+        _precheck(args)
     _start()
     from .batch import is_batch
 
     if is_batch(args.mesh):
         return _rig_batch(args)
     args.mesh = args.mesh[0]
+    from ._output import check_output_folder
     from .io.pinocchio import read_skeleton_out
     from .params import default_options
-    from .pipeline import check_output_folder, rig
+    from .pipeline import rig
     from .skeleton import load_skeleton
 
     check_output_folder(args.out)  # before any work: a bad --out is a one-line error at once
@@ -67,8 +86,8 @@ def _cmd_rig(args) -> int:
 
 def _rig_batch(args) -> int:
     """``rigjax rig`` with several meshes, a folder or a pattern: ``--out DIR/<stem>/`` each."""
+    from ._output import check_output_folder
     from .batch import rig_many
-    from .pipeline import check_output_folder
 
     check_output_folder(args.out)
     if args.joints:
@@ -153,8 +172,8 @@ def _cmd_animate(args) -> int:
 
 def _cmd_demo(args) -> int:
     _start()
+    from ._output import check_output_folder
     from .demo import run_demo
-    from .pipeline import check_output_folder
 
     check_output_folder(args.out)
     run_demo(Path(args.out), kind=args.kind, verbose=not args.quiet)

@@ -286,26 +286,6 @@ def as_mesh(mesh, params=None) -> Mesh:
     )
 
 
-def check_output_folder(out: str | Path) -> Path:
-    """Raise :class:`RigError` at once if a rig cannot be saved to ``out`` (a file, a folder under a
-    file, or no write access to the nearest existing folder); creates nothing."""
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise RigError(f"{out}: the output exists and is not a folder")
-    probe = out
-    while not probe.exists():
-        if probe.parent == probe:
-            break
-        probe = probe.parent
-    if probe.exists() and not probe.is_dir():
-        raise RigError(f"{out}: cannot create the output folder ({probe} is a file)")
-    # The rig is written to a temporary folder beside ``out`` (see Rig.save).
-    where = out.resolve().parent if out.exists() else probe
-    if not os.access(where, os.W_OK | os.X_OK):
-        raise RigError(f"{out}: cannot write the output folder (no write access to {where})")
-    return out
-
-
 #: Beam widths above this would allocate beyond any machine (the configuration's own bound).
 _MAX_BEAM = next(f for f in dataclasses.fields(EmbeddingParams) if f.name == "beam_width").metadata["le"]
 
