@@ -295,3 +295,82 @@ def test_pinocchio_test_obj_has_dot_L_at_plus_x(tmp_path):
     r = rig(require_shared("corpus", "pinocchio_demo", "test.obj"), "human")
     out = r.save(tmp_path / "rig")
     _assert_sides(out / "rig.glb", np.asarray(r.report.get("rotation", np.eye(3))))
+
+
+# ----------------------------------------------------------------------------------------------
+# The Python API: what users pass, and a typed error naming what is expected for anything else
+
+
+def test_api_accepts_arrays_and_trimesh(biped, given_rig):
+    import trimesh
+
+    J = biped.joints
+    a = rig((biped.vertices, biped.faces), "human", joints=J)
+    b = rig(trimesh.Trimesh(biped.vertices, biped.faces, process=False), "human", joints=J)
+    np.testing.assert_allclose(a.weights, given_rig.weights, atol=1e-12)
+    np.testing.assert_allclose(b.weights, given_rig.weights, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "mesh, words",
+    [
+        (None, "mesh is None"),
+        (np.zeros((4, 3)), "got ndarray"),
+        (42, "got int"),
+        ("", "is a directory"),
+    ],
+)
+def test_api_bad_meshes_are_rig_errors(mesh, words):
+    with pytest.raises(RigError, match=words):
+        rig(mesh, "human")
+
+
+@pytest.mark.parametrize(
+    "kwargs, words",
+    [
+        ({"hints": {"lhand": "left"}}, "hint for 'lhand' must be"),
+        ({"hints": {"lhand": (0, 0)}}, "hint for 'lhand' must be"),
+        ({"hints": {"lhand": ((0, 0, 0), -1)}}, "radius > 0"),
+        ({"hints": {"nosuch": (0, 0, 0)}}, "unknown joint 'nosuch'"),
+        ({"hints": [1, 2]}, "hints must be a dict"),
+        ({"beam_width": "wide"}, "beam_width must be an integer"),
+        ({"beam_width": -1}, "beam_width must be an integer >= 0"),
+        ({"beam_width": 10**9}, "beam_width must be at most"),
+        ({"rotate": ("w", 90)}, "rotation axis"),
+        ({"rotate": np.eye(2)}, "rotate must be"),
+        ({"up": "+q"}, "axis must be one of"),
+        ({"config": 3.5}, "config must be a TOML path"),
+    ],
+)
+def test_api_bad_options_are_rig_errors_before_any_work(biped, kwargs, words):
+    with pytest.raises(RigError, match=words):
+        rig((biped.vertices, biped.faces), "human", **kwargs)
+
+
+def test_deform_checks_the_pose(given_rig):
+    J = given_rig.skeleton.n_joints
+    with pytest.raises(RigError, match=f"\\(\\.\\.\\., {J}, 3\\) axis-angle"):
+        given_rig.deform(np.zeros((J - 1, 3)))
+    with pytest.raises(RigError, match="non-finite"):
+        given_rig.deform(np.full((J, 3), np.nan))
+    with pytest.raises(RigError, match="per-joint rotations"):
+        given_rig.deform(object())
+    with pytest.raises(RigError, match="unknown skinning method"):
+        given_rig.deform(np.zeros((J, 3)), method="magic")
+    assert given_rig.deform(np.zeros((2, J, 3))).shape == (2, given_rig.mesh.n_vertices, 3)
+
+
+def test_a_killed_save_leaves_no_output_and_the_next_save_cleans_up(given_rig, tmp_path):
+    # What a kill during the save leaves: the hidden temporary folder beside the output.
+    stale = tmp_path / ".rigjax-tmp-rig-abc123"
+    stale.mkdir()
+    (stale / "skeleton.out").write_text("partial")
+    assert not (tmp_path / "rig").exists()  # nothing in --out looks like a rig
+    given_rig.save(tmp_path / "rig")
+    assert not stale.exists()
+    assert (tmp_path / "rig" / "report.json").is_file()
+    # Saving into a folder that holds the user's own files keeps them.
+    (tmp_path / "rig" / "notes.txt").write_text("mine")
+    given_rig.save(tmp_path / "rig")
+    assert (tmp_path / "rig" / "notes.txt").read_text() == "mine"
+    assert not list(tmp_path.glob(".rigjax-tmp-*"))
