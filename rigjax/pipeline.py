@@ -374,6 +374,8 @@ def rig(
         templates = [load_skeleton(t, params=opts.skeleton) for t in opts.template.candidates]
     else:
         templates = [load_skeleton(skeleton, params=opts.skeleton)]
+    if hints and auto_template:  # only the templates that have every hinted joint
+        templates = [t for t in templates if all(n in t.names for n in hints)] or templates
     for name in hints or {}:
         if not any(name in t.names for t in templates):
             known = ", ".join(templates[0].names)

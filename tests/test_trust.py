@@ -106,3 +106,10 @@ def test_rotate_flags_compose_in_order(biped, tmp_path):
     Rz = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
     Rx = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])
     np.testing.assert_allclose(rep["rotation"], Rx @ Rz, atol=1e-12)
+
+
+def test_auto_template_keeps_only_templates_with_the_hinted_joints(quadruped):
+    J = dict(zip(quadruped.names, quadruped.joints))
+    r = rig((quadruped.vertices, quadruped.faces), hints={"tail": J["tail"]})
+    assert {t["template"] for t in r.report["templates"]} <= {"quadruped", "horse", "centaur"}
+    assert r.report["skeleton"] in ("quadruped", "horse")
