@@ -1,8 +1,10 @@
-"""Checks of an output folder that need no numeric module (the command line runs them first)."""
+"""Checks of the command line's paths that need no numeric module (it runs them before JAX loads)."""
 
 from __future__ import annotations
 
+import glob
 import os
+from collections.abc import Sequence
 from pathlib import Path
 
 from .errors import RigError
@@ -26,3 +28,16 @@ def check_output_folder(out: str | Path) -> Path:
     if not os.access(where, os.W_OK | os.X_OK):
         raise RigError(f"{out}: cannot write the output folder (no write access to {where})")
     return out
+
+
+def is_pattern(item: str) -> bool:
+    return glob.has_magic(item) and not Path(item).exists()
+
+
+def is_batch(items: Sequence[str | os.PathLike]) -> bool:
+    """Whether ``rigjax rig`` arguments are a batch: several, a folder or a glob pattern (one plain
+    file keeps the one-mesh layout: ``--out`` is the rig folder itself)."""
+    if len(items) != 1:
+        return True
+    item = str(items[0])
+    return Path(item).is_dir() or is_pattern(item)

@@ -43,7 +43,7 @@ from tqdm import tqdm
 
 from . import pipeline
 from ._cache import enable_compilation_cache
-from ._output import check_output_folder
+from ._output import check_output_folder, is_batch, is_pattern
 from .errors import RigError
 from .mesh import SUPPORTED_SUFFIXES
 from .params import Options, as_dict
@@ -77,19 +77,6 @@ def _natural(path: Path):
     return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", str(path))]
 
 
-def _is_pattern(item: str) -> bool:
-    return glob.has_magic(item) and not Path(item).exists()
-
-
-def is_batch(items: Sequence[str | os.PathLike]) -> bool:
-    """Whether ``rigjax rig`` arguments are a batch: several, a folder or a glob pattern (one plain
-    file keeps the one-mesh layout: ``--out`` is the rig folder itself)."""
-    if len(items) != 1:
-        return True
-    item = str(items[0])
-    return Path(item).is_dir() or _is_pattern(item)
-
-
 def expand_meshes(items: Iterable[str | os.PathLike]) -> list[Path]:
     """Files, folders (their mesh files, not recursive) and glob patterns (``**`` recurses) -> mesh
     paths, in argument order, folders and patterns sorted naturally, each file once. A file that
@@ -102,7 +89,7 @@ def expand_meshes(items: Iterable[str | os.PathLike]) -> list[Path]:
                            key=_natural)
             if not found:
                 raise RigError(f"{p}: no mesh files in this folder ({' '.join(SUPPORTED_SUFFIXES)})")
-        elif _is_pattern(str(item)):
+        elif is_pattern(str(item)):
             hits = (Path(q) for q in glob.glob(str(item), recursive=True))
             found = sorted((q for q in hits if q.is_file() and q.suffix.lower() in SUPPORTED_SUFFIXES),
                            key=_natural)

@@ -40,21 +40,19 @@ def _precheck(args) -> None:
 
 
 def _cmd_rig(args) -> int:
-    if len(args.mesh) == 1 and not any(c in args.mesh[0] for c in "*?[") and not Path(args.mesh[0]).is_dir():
+    from ._output import is_batch
+
+    if not is_batch(args.mesh):
         _precheck(args)
     _start()
-    from .batch import is_batch
-
     if is_batch(args.mesh):
         return _rig_batch(args)
     args.mesh = args.mesh[0]
-    from ._output import check_output_folder
     from .io.pinocchio import read_skeleton_out
     from .params import default_options
     from .pipeline import rig
     from .skeleton import load_skeleton
 
-    check_output_folder(args.out)  # before any work: a bad --out is a one-line error at once
     skeleton = args.skeleton
     joints = None
     if args.joints:

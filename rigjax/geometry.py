@@ -55,6 +55,20 @@ def rotation_about_axis(axis, angle: float) -> np.ndarray:
     return np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * (K @ K)
 
 
+def map_hints(hints, point, scale: float = 1.0):
+    """``{name: (x, y, z) | ((x, y, z), radius)}`` with every point mapped by ``point`` (a function
+    of a (3,) array) and every radius multiplied by ``scale``; None or {} as they are."""
+    if not hints:
+        return hints
+    out = {}
+    for k, v in hints.items():
+        if isinstance(v, tuple | list) and len(v) == 2 and np.ndim(v[0]) == 1:
+            out[k] = (tuple(point(np.asarray(v[0], float))), float(v[1]) * scale)
+        else:
+            out[k] = tuple(point(np.asarray(v, float)))
+    return out
+
+
 #: Signed unit axes by name.
 AXES = {
     f"{s}{c}": (1.0 if s == "+" else -1.0) * np.eye(3)[i] for i, c in enumerate("xyz") for s in "+-"

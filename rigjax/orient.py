@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from .errors import EmbeddingError
-from .geometry import axis_vector, rotation_about_axis
+from .geometry import axis_vector, map_hints, rotation_about_axis
 from .params import EmbeddingParams, OrientParams, default_options
 from .search import discrete_embed
 
@@ -178,16 +178,16 @@ class OrientResult:
     seconds: float
 
 
-def _rotate_hints(hints, R):
-    if not hints:
-        return hints
-    out = {}
-    for k, v in hints.items():
-        if isinstance(v, tuple | list) and len(v) == 2 and np.ndim(v[0]) == 1:
-            out[k] = (tuple(rotate_points(np.asarray(v[0], float), R)), float(v[1]))
-        else:
-            out[k] = tuple(rotate_points(np.asarray(v, float), R))
-    return out
+def _screen(graph, reduced, weights, R, hints, params: OrientParams, embed_params):
+    """The screening search in frame ``R``: (embedding or None when nothing fits, rotated graph)."""
+    g = rotated_graph(graph, R)
+    try:
+        emb = discrete_embed(g, reduced, weights, beam_width=params.beam_width,
+                             hints=map_hints(hints, lambda p: rotate_points(p, R)), params=embed_params,
+                             fallback=False)
+    except EmbeddingError:
+        emb = None
+    return emb, g
 
 
 def cue_set(names, params: OrientParams | None = None):
@@ -242,13 +242,8 @@ def orient(graph, reduced, vertices, weights=None, *, hints=None, params: Orient
     def run(R):
         key = np.round(R, 9).tobytes()
         if key not in cache:
-            g = rotated_graph(graph, R)
-            try:
-                emb = discrete_embed(g, reduced, weights, beam_width=params.beam_width,
-                                     hints=_rotate_hints(hints, R), params=embed_params, fallback=False)
-                cache[key] = (R, emb.penalty, emb, g)
-            except EmbeddingError:
-                cache[key] = (R, np.inf, None, g)
+            emb, g = _screen(graph, reduced, weights, R, hints, params, embed_params)
+            cache[key] = (R, np.inf if emb is None else emb.penalty, emb, g)
         return cache[key]
 
     frames = [run(Q) for Q in axis_rotations()]
@@ -343,12 +338,7 @@ def frame_check(graph, reduced, vertices, weights=None, *, embedding=None, hints
     names = reduced.full.names
 
     def run(R):
-        g = rotated_graph(graph, R)
-        try:
-            return discrete_embed(g, reduced, weights, beam_width=params.beam_width,
-                                  hints=_rotate_hints(hints, R), params=embed_params, fallback=False), g
-        except EmbeddingError:
-            return None, g
+        return _screen(graph, reduced, weights, R, hints, params, embed_params)
 
     if embedding is None:
         embedding, g = run(np.eye(3))

@@ -23,7 +23,7 @@ import numpy as np
 from . import deform, preview
 from ._x64 import float64
 from .errors import EmbeddingError, RefinementError, RigError, SkinningError
-from .geometry import rotation_about_axis
+from .geometry import map_hints, rotation_about_axis
 from .io import gltf, pinocchio
 from .mesh import Mesh, load_mesh, mesh_from_arrays, write_obj
 from .motion import load_motion
@@ -413,7 +413,7 @@ def rig(
                 raise RigError(f"{m.source}: the rotated mesh does not keep its vertices")
             report["rotation"] = R
             if hints:
-                hints = {k: _map_hint(v, lambda p: p @ R.T) for k, v in hints.items()}
+                hints = map_hints(hints, lambda p: p @ R.T)
         joints_n, field_, emb, disc = _embed(
             work, skel, opts, hints, beam_width, refine, stages, report, disc
         )
@@ -485,7 +485,7 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
     _check_graph(disc, base, templates[0])
     Rh = np.eye(3) if R_user is None else R_user
     hints_n = (
-        {k: _map_hint(v, lambda p: base.to_normalized(p @ Rh.T), base.scale) for k, v in hints.items()}
+        map_hints(hints, lambda p: base.to_normalized(p @ Rh.T), base.scale)
         if hints else None
     )
     weights = np.asarray(opts.weights.discrete)
@@ -575,7 +575,7 @@ def _verdict(work: Mesh, skel: Skeleton, disc, emb, choice: dict, opts: Options,
     reduced = reduce_skeleton(skel)
     if "front_score" not in choice:  # a frame the user gave: check it the same way
         hints_n = (
-            {k: _map_hint(v, work.to_normalized, work.scale) for k, v in hints.items()} if hints else None
+            map_hints(hints, work.to_normalized, work.scale) or None
         )
         fc = frame_check(
             disc.graph, reduced, work.vertices, np.asarray(opts.weights.discrete), embedding=emb,
@@ -635,14 +635,6 @@ def rotation_matrix(rotate) -> np.ndarray | None:
     return _one_rotation(rotate)
 
 
-def _map_hint(v, point, scale: float = 1.0):
-    """A hint ``(x, y, z)`` or ``((x, y, z), radius)`` with its point mapped by ``point`` and its
-    radius multiplied by ``scale``."""
-    if isinstance(v, tuple | list) and len(v) == 2 and np.ndim(v[0]) == 1:
-        return (tuple(point(np.asarray(v[0], float))), float(v[1]) * scale)
-    return tuple(point(np.asarray(v, float)))
-
-
 def _embed(m: Mesh, skel: Skeleton, opts: Options, hints, beam_width, refine, stages, report, disc=None):
     """Discrete embedding (exact by default) and refinement in ``m``'s frame; ``disc`` reuses a
     discretization of ``m``. Returns (joints (J, 3) normalized, field, embedding, discretization)."""
@@ -651,7 +643,7 @@ def _embed(m: Mesh, skel: Skeleton, opts: Options, hints, beam_width, refine, st
     report["counts"] = dict(disc.counts)
     reduced = reduce_skeleton(skel)
     if hints:
-        hints = {k: _map_hint(v, m.to_normalized, m.scale) for k, v in hints.items()}
+        hints = map_hints(hints, m.to_normalized, m.scale)
     _check_graph(disc, m, skel)
     try:
         emb = stages.run(
