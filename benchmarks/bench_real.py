@@ -2,10 +2,14 @@
 correspondence says, and say per model whether it rigged, whether it is right, its CD metrics and
 the rig's verdict.
 
-Models: every ``configs/correspondence/*.toml`` whose ground truth lies in a corpus of the split
-(dev: ``rigged_more/`` plus the dev models of ``rigged/`` in ``configs/splits.toml``; test:
-``rigged_test/`` plus the test models of ``rigged/``; the test split is for the final figure only,
-never for tuning).
+Models, dev: every ``configs/correspondence/*.toml`` whose ground truth lies in ``rigged_more/`` or is
+a dev model of ``rigged/`` (``configs/splits.toml``). Test (the held-out figure only, never for tuning):
+the humanoids and quadrupeds of ``rigged_test/`` (class and facing / up from its ``SOURCES.md``) and the
+``modelsresource/`` cases with a template and a ``gt_skeleton`` (named ``modelsresource/<id>``); they
+have no hand-written correspondence, so the joint map comes from
+:func:`rigjax.correspondence.auto_correspondence`; ``--with-rigged-test`` adds the test models of
+``rigged/`` (hand-written maps). ModelsResource cases have no skin weights: every artist joint is
+compared and the "right" check uses the mapped joint and its subtree's bones only.
 
 Right: the predicted head, hands and feet (humans: ``head, lhand, rhand, lfoot, rfoot``, a foot the
 rig has no toe joint for falls back to the ankle; quadrupeds: ``head`` and the four feet) each lie
@@ -15,8 +19,11 @@ from that joint to the centroid of the skin its subtree carries (dominant weight
 hand and foot are leaves placed at the extremity and its head a fat joint near the head's centre,
 where the artist's joints sit at the wrist, ankle and skull base.
 
-    python benchmarks/bench_real.py [--split dev] [--models NAME ...] [--tol 0.10] [--json out.json]
-        [--config user.toml]
+    python benchmarks/bench_real.py [--split dev|test] [--models NAME ...] [--tol 0.10] [--json out.json]
+        [--config user.toml] [--with-rigged-test] [--check-maps]
+
+``--check-maps`` only loads the split's ground truths and prints, per model, how many of the "right"
+check's end joints the correspondence maps (nothing is rigged).
 """
 
 from __future__ import annotations
@@ -34,7 +41,15 @@ import rigjax
 from rigjax._cache import enable_compilation_cache
 from rigjax._config import packaged, read_toml, splits
 from rigjax.errors import RigError
-from rigjax.evaluate import correspondence_config, evaluate_rig, load_ground_truth
+from rigjax.evaluate import (
+    TEMPLATE_OF_CLASS,
+    evaluate_rig,
+    load_auto_ground_truth,
+    load_ground_truth,
+    load_modelsresource_case,
+    modelsresource_cases,
+    sources_table,
+)
 from rigjax.geometry import point_segment_distances
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -46,10 +61,14 @@ ENDS = {
     "quadruped": ["head", "lffoot", "rffoot", "lhfoot", "rhfoot"],
 }
 SPLIT_CORPORA = {"dev": ("rigged_more",), "test": ("rigged_test",)}
+MR = "modelsresource/"
 
 
-def split_models(split: str) -> list[str]:
-    """Models of the split that have a correspondence config with a template."""
+def split_models(split: str, with_rigged_test: bool = False) -> list[str]:
+    """Models of the split. dev: those with a correspondence config and a template. test: the
+    humanoids / quadrupeds of ``rigged_test/`` and ``modelsresource/<id>`` for the cases with a template
+    and a ground-truth skeleton (plus, with ``with_rigged_test``, the hand-mapped test models of
+    ``rigged/``)."""
     rigged = set(splits()[split].get("rigged", []))
     out = []
     for path in sorted(packaged("correspondence").glob("*.toml")):
@@ -57,16 +76,34 @@ def split_models(split: str) -> list[str]:
         corpus = cfg.get("corpus", "rigged")
         if not cfg.get("template"):
             continue
+        if split == "test" and not with_rigged_test:
+            continue
         if corpus in SPLIT_CORPORA[split] or (corpus == "rigged" and path.stem in rigged):
             out.append(path.stem)
+    if split == "test":
+        table = sources_table(SHARED / "corpus" / "rigged_test")
+        out += sorted(m for m, row in table.items() if TEMPLATE_OF_CLASS.get(row["class"]) in ENDS)
+        for c in modelsresource_cases(SHARED / "corpus" / "modelsresource"):
+            if c.get("template") in ENDS and c.get("gt_skeleton"):
+                out.append(MR + str(c["id"]))
     return out
+
+
+def ground_truth(model: str):
+    """The ground truth of a split model (hand-written map, or automatic for the test corpora)."""
+    if model.startswith(MR):
+        return load_modelsresource_case(model[len(MR):], SHARED / "corpus" / "modelsresource")
+    cfg_path = packaged("correspondence", model + ".toml")
+    if cfg_path.exists():
+        return load_ground_truth(model, SHARED / "corpus" / read_toml(cfg_path).get("corpus", "rigged"))
+    return load_auto_ground_truth(model, SHARED / "corpus" / "rigged_test")
 
 
 def _subtree_segments(gt, name: str) -> tuple[np.ndarray, np.ndarray]:
     """(K, 3) A, (K, 3) B: the mapped joint as a point, every bone of its subtree (all joints), and
     the segment from the joint to the centroid of the skin its subtree carries (dominant weight)."""
     names = list(gt.all_names)
-    parents = _all_parents(gt)
+    parents = [int(p) for p in gt.all_parents]
     i = names.index(name)
     members, frontier = {i}, [i]
     while frontier:
@@ -82,27 +119,13 @@ def _subtree_segments(gt, name: str) -> tuple[np.ndarray, np.ndarray]:
             B.append(P[k])
     cols = [c for c, n in enumerate(gt.names) if names.index(n) in members]
     W = gt.weights
-    if cols and len(W):
+    if cols and len(W) and gt.has_weights:
         dom = np.argmax(W, axis=1)
         carried = np.isin(dom, cols) & (W.sum(axis=1) > 0)
         if carried.any():
             A.append(P[i])
             B.append(gt.vertices[carried].mean(axis=0))
     return np.array(A), np.array(B)
-
-
-_PARENTS: dict[str, list[int]] = {}
-
-
-def _all_parents(gt) -> list[int]:
-    """Parents over ``gt.all_names`` (from the skeleton file next to the ground truth's mesh)."""
-    if gt.model not in _PARENTS:
-        cfg = correspondence_config(gt.model)
-        corpus = Path(gt.mesh_path).parents[1]
-        js = json.loads((corpus / cfg["gt_skeleton"]).read_text())["skins"][0]["joints"]
-        names = [j["name"] for j in js]
-        _PARENTS[gt.model] = [names.index(j["parent"]) if j.get("parent") else -1 for j in js]
-    return _PARENTS[gt.model]
 
 
 def end_errors(joints, names, gt, template: str) -> dict[str, float]:
@@ -136,7 +159,7 @@ def rig_one(model: str, tol: float, config) -> dict:
     row: dict = {"model": model}
     t0 = time.perf_counter()
     try:
-        gt = load_ground_truth(model, shared_corpus(model))
+        gt = ground_truth(model)
         row["template"] = gt.template
         # Upright as the correspondence says: its rotation, or the frame as given (no automatic search).
         R = np.eye(3) if gt.input_rotation is None else gt.input_rotation
@@ -157,10 +180,6 @@ def rig_one(model: str, tol: float, config) -> dict:
         row.update(status="error", error=f"{type(e).__name__}: {str(e).splitlines()[0]}", right=False)
     row["seconds"] = time.perf_counter() - t0
     return row
-
-
-def shared_corpus(model: str) -> Path:
-    return SHARED / "corpus" / correspondence_config(model).get("corpus", "rigged")
 
 
 def _f(x, spec="6.2f"):
@@ -193,6 +212,32 @@ def table(rows: list[dict], tol: float) -> str:
     return "\n".join(lines)
 
 
+def end_joints(gt) -> tuple[int, int]:
+    """(mapped, checked): how many of the "right" check's end joints the correspondence maps."""
+    n = sum(any(gt.correspondence.get(c) for c in (spec if isinstance(spec, tuple) else (spec,)))
+            for spec in ENDS[gt.template])
+    return n, len(ENDS[gt.template])
+
+
+def check_maps(models: list[str]) -> int:
+    """Load every model's ground truth; print only counts (models, mapped end joints), no names."""
+    got = {m: ground_truth(m) for m in models}
+    bad = 0
+    for t in ENDS:
+        sel = {m: end_joints(g) for m, g in got.items() if g.template == t}
+        full = sum(a == b for a, b in sel.values())
+        bad += len(sel) - full
+        print(f"{t:<10s}: {len(sel)} ground truths loaded, {full} with every end joint mapped, "
+              f"{sum(a for a, _ in sel.values())}/{sum(b for _, b in sel.values())} end joints mapped")
+        for m, (a, b) in sel.items():
+            if a < b:
+                print(f"    {m}: {a}/{b} end joints mapped")
+    other = [m for m, g in got.items() if g.template not in ENDS]
+    if other:
+        print(f"{len(other)} models without a template: {' '.join(other)}")
+    return 1 if bad or other else 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--split", choices=("dev", "test"), default="dev",
@@ -201,18 +246,24 @@ def main() -> int:
     ap.add_argument("--tol", type=float, default=0.10, help="'right' tolerance, fraction of L (default 0.10)")
     ap.add_argument("--config", help="user TOML passed to rigjax.rig")
     ap.add_argument("--json", help="write the rows to this JSON file")
+    ap.add_argument("--with-rigged-test", action="store_true",
+                    help="test split: also the hand-mapped test models of rigged/")
+    ap.add_argument("--check-maps", action="store_true",
+                    help="only load the ground truths and count the mapped end joints (rigs nothing)")
     args = ap.parse_args()
     if not (SHARED / "corpus").is_dir():
         print("needs ../shared/corpus (the rigged corpora)", file=sys.stderr)
         return 2
-    enable_compilation_cache()
-    models = split_models(args.split)
+    models = split_models(args.split, args.with_rigged_test)
     if args.models:
         bad = sorted(set(args.models) - set(models))
         if bad:
             print(f"not models of the {args.split} split: {' '.join(bad)}", file=sys.stderr)
             return 2
         models = [m for m in models if m in args.models]
+    if args.check_maps:
+        return check_maps(models)
+    enable_compilation_cache()
     rows = []
     for m in models:
         rows.append(rig_one(m, args.tol, args.config))

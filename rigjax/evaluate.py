@@ -23,6 +23,7 @@ from tqdm import tqdm
 
 from . import batch, pipeline
 from ._config import packaged, read_toml, splits
+from .correspondence import auto_correspondence, frame_rotation
 from .errors import ConfigError, RigError
 from .geometry import axis_vector, rotation_about_axis
 from .metrics import (
@@ -39,7 +40,8 @@ from .params import EvalParams, default_options, load_options
 
 __all__ = [
     "GroundTruth", "shared_root", "rigged_corpus", "correspondence_config", "load_ground_truth",
-    "read_obj_vertices", "evaluate_rig", "format_table", "run_eval",
+    "sources_table", "load_auto_ground_truth", "read_rignet_skeleton", "modelsresource_cases",
+    "load_modelsresource_case", "read_obj_vertices", "evaluate_rig", "format_table", "run_eval",
     # re-exported from rigjax.metrics
     "sample_bones", "cd_j2j", "cd_j2b", "cd_b2b", "mapped_joint_error", "filter_weights",
     "bone_carrier_distance", "skin_metrics",
@@ -91,7 +93,11 @@ class GroundTruth:
     L : float, the mesh's longest bounding-box side (input units).
     all_names, all_joints : every joint of the skeleton file (for the correspondence).
     attached_pieces : [(root name, attached-to name)]. input_rotation : (3, 3) or None, the
-        rotation that makes the model face the template's +z (from the correspondence config).
+        rotation that makes the model face the template's +z (from the correspondence config, or
+        from the corpus's facing / up for the automatic ones).
+    all_parents : (len(all_names),) int64 parents over ``all_names`` (-1 for roots).
+    has_weights : False for a ground truth without skin weights (``weights`` is then (V, G) zeros and
+        the skin metrics are skipped).
     """
 
     model: str
@@ -109,6 +115,8 @@ class GroundTruth:
     all_joints: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     attached_pieces: list[tuple[str, str]] = field(default_factory=list)
     input_rotation: np.ndarray | None = None
+    all_parents: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    has_weights: bool = True
 
 
 def read_obj_vertices(path: str | Path) -> np.ndarray:
@@ -168,6 +176,22 @@ def load_ground_truth(
     w_path = root / cfg["gt_weights"] if "gt_weights" in cfg else _find_one(folder, "*.weights.npz")
     p = default_options().eval if params is None else params
     select = gt_select or cfg.get("gt_select") or p.gt_select
+    corr = {str(k): (None if v in ("", None) else str(v)) for k, v in cfg.get("joints", {}).items()}
+    rot_cfg = cfg.get("input_rotation", {})
+    rot = rot_cfg.get("matrix")
+    if rot is None and "axis" in rot_cfg:
+        try:
+            axis, degrees = axis_vector(str(rot_cfg["axis"])), float(rot_cfg["degrees"])
+            rot = rotation_about_axis(axis, np.radians(degrees))
+        except (KeyError, TypeError, ValueError) as e:
+            raise ConfigError(f"{cfg_path}: [input_rotation] needs axis and degrees ({e})") from None
+    return _rigged_ground_truth(model, skel_path, mesh_path, w_path, select, cfg.get("template"),
+                                lambda names, parents, P: corr, rot)
+
+
+def _rigged_ground_truth(model, skel_path, mesh_path, w_path, select, template, correspondence, rot):
+    """The GroundTruth of the derived files of a rigged corpus model; ``correspondence(names, parents,
+    positions)`` (every joint of the skeleton file) gives the joint map."""
     try:
         skel = json.loads(Path(skel_path).read_text())
         js = skel["skins"][0]["joints"]
@@ -206,15 +230,7 @@ def load_ground_truth(
     new_par = np.array([pos.get(int(compared_ancestor(i)), -1) for i in keep], dtype=np.int64)
     new_par, attached = _attach_pieces(P[keep], new_par)
     kn = [names[i] for i in keep]
-    corr = {str(k): (None if v in ("", None) else str(v)) for k, v in cfg.get("joints", {}).items()}
-    rot_cfg = cfg.get("input_rotation", {})
-    rot = rot_cfg.get("matrix")
-    if rot is None and "axis" in rot_cfg:
-        try:
-            axis, degrees = axis_vector(str(rot_cfg["axis"])), float(rot_cfg["degrees"])
-            rot = rotation_about_axis(axis, np.radians(degrees))
-        except (KeyError, TypeError, ValueError) as e:
-            raise ConfigError(f"{cfg_path}: [input_rotation] needs axis and degrees ({e})") from None
+    corr = correspondence(names, par, P)
     Ws = W[:, keep]
     s = Ws.sum(axis=1, keepdims=True)
     return GroundTruth(
@@ -226,13 +242,191 @@ def load_ground_truth(
         names=tuple(kn),
         weighted=Ws.max(axis=0) > 0,
         weights=Ws / np.where(s > 0, s, 1.0),
-        template=cfg.get("template"),
+        template=template,
         correspondence=corr,
         L=float((V.max(0) - V.min(0)).max()),
         all_names=tuple(names),
         all_joints=P,
         attached_pieces=[(kn[r], kn[t]) for r, t in attached],
         input_rotation=None if rot is None else np.asarray(rot, dtype=np.float64),
+        all_parents=par,
+    )
+
+
+# ------------------------------------------------ ground truths without a hand-written correspondence
+
+#: Corpus class -> Pinocchio template (``SOURCES.md`` class column, ``cases.json`` class).
+TEMPLATE_OF_CLASS = {"humanoid": "human", "biped": "human", "quadruped": "quadruped"}
+
+
+def _axis_spec(text: str) -> str:
+    t = text.strip().lower().replace(" ", "")
+    if len(t) == 1:
+        t = "+" + t
+    if len(t) != 2 or t[0] not in "+-" or t[1] not in "xyz":
+        raise ConfigError(f"not an axis: {text!r}")
+    return t
+
+
+def _rotation_or_none(up: str, facing: str) -> np.ndarray | None:
+    R = frame_rotation(up, facing)
+    return None if np.allclose(R, np.eye(3)) else R
+
+
+def sources_table(corpus: str | Path) -> dict[str, dict[str, str]]:
+    """The model table of a rigged corpus's ``SOURCES.md``: {folder: {"class", "up", "facing"}}.
+
+    Reads the markdown table whose header has ``folder``, ``class`` and ``facing / up`` columns
+    (``+X / +Y`` -> facing ``+x``, up ``+y``). ConfigError when there is none.
+    """
+    path = Path(corpus) / "SOURCES.md"
+    try:
+        lines = path.read_text().splitlines()
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read ({e})") from None
+    out: dict[str, dict[str, str]] = {}
+    cols = None
+    for line in lines:
+        if not line.startswith("|"):
+            cols = None
+            continue
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if cols is None:
+            low = [c.lower() for c in cells]
+            if "folder" in low and "class" in low and "facing / up" in low:
+                cols = (low.index("folder"), low.index("class"), low.index("facing / up"))
+            continue
+        if set("".join(cells)) <= set("-: "):
+            continue
+        fo, cl, fu = (cells[i] for i in cols)
+        facing, _, up = fu.partition("/")
+        out[fo.strip("`* ")] = {"class": cl.lower(), "facing": _axis_spec(facing), "up": _axis_spec(up)}
+    if not out:
+        raise ConfigError(f"{path}: no model table with folder / class / facing / up columns")
+    return out
+
+
+def load_auto_ground_truth(
+    model: str, corpus: str | Path, *, template: str | None = None, up: str | None = None,
+    facing: str | None = None, gt_select: str | None = None, params: EvalParams | None = None,
+) -> GroundTruth:
+    """Load a rigged-corpus model that has no correspondence config (``rigged_test/``): the folder's
+    ``*.skeleton.json`` / ``*.bind.obj`` / ``*.weights.npz``, the joint map from
+    :func:`rigjax.correspondence.auto_correspondence` over every joint of the skeleton file.
+
+    Parameters
+    ----------
+    model : folder name in ``corpus``. corpus : the corpus folder (holding ``SOURCES.md``).
+    template, up, facing : default from the ``SOURCES.md`` table (class humanoid -> ``human``,
+        quadruped -> ``quadruped``, other -> None; its ``facing / up`` column).
+    gt_select, params : as :func:`load_ground_truth`. ``input_rotation`` is the rotation that makes
+        the model face +z with +y up (None when it already does).
+    """
+    root = Path(corpus)
+    folder = root / model
+    if not folder.is_dir():
+        raise ConfigError(f"{folder}: no such ground-truth model folder")
+    if template is None or up is None or facing is None:
+        row = sources_table(root).get(model)
+        if row is None:
+            raise ConfigError(f"{root / 'SOURCES.md'}: no row for {model}")
+        template = TEMPLATE_OF_CLASS.get(row["class"]) if template is None else template
+        up = row["up"] if up is None else up
+        facing = row["facing"] if facing is None else facing
+    p = default_options().eval if params is None else params
+    tmpl = template
+
+    def corr(names, parents, P):
+        if tmpl is None:
+            return {}
+        return auto_correspondence(names, parents, P, tmpl, up=up, facing=facing)
+
+    return _rigged_ground_truth(
+        model, _find_one(folder, "*.skeleton.json"), _find_one(folder, "*.bind.obj"),
+        _find_one(folder, "*.weights.npz"), gt_select or p.gt_select, tmpl, corr,
+        _rotation_or_none(up, facing),
+    )
+
+
+def read_rignet_skeleton(path: str | Path) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """A RigNet ``rig_info`` skeleton (``joints NAME x y z`` / ``root NAME`` / ``hier PARENT CHILD``
+    lines; ``skin`` lines ignored): (names, (J,) int64 parents, (J, 3) float64 positions), file order."""
+    names: list[str] = []
+    pos: list[list[float]] = []
+    hier: list[tuple[str, str]] = []
+    try:
+        for line in Path(path).read_text().splitlines():
+            f = line.split()
+            if not f:
+                continue
+            if f[0] == "joints" and len(f) >= 5:
+                names.append(f[1])
+                pos.append([float(v) for v in f[2:5]])
+            elif f[0] == "hier" and len(f) >= 3:
+                hier.append((f[1], f[2]))
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"{path}: cannot read the skeleton ({e})") from None
+    if not names:
+        raise ConfigError(f"{path}: no joints lines")
+    idx = {n: i for i, n in enumerate(names)}
+    parents = np.full(len(names), -1, dtype=np.int64)
+    for a, b in hier:
+        if a not in idx or b not in idx:
+            raise ConfigError(f"{path}: hier {a} {b} names an unknown joint")
+        parents[idx[b]] = idx[a]
+    return names, parents, np.asarray(pos, dtype=np.float64)
+
+
+def modelsresource_cases(folder: str | Path) -> list[dict[str, Any]]:
+    """The cases of ``<shared>/corpus/modelsresource/cases.json`` (a list of dicts)."""
+    path = Path(folder) / "cases.json"
+    try:
+        return list(json.loads(path.read_text())["cases"])
+    except (OSError, KeyError, ValueError) as e:
+        raise ConfigError(f"{path}: cannot read the cases ({e})") from None
+
+
+def load_modelsresource_case(case: str, folder: str | Path) -> GroundTruth:
+    """A ModelsResource case (RigNet's quick start): mesh ``<id>_ori.obj``, the artist skeleton
+    ``<id>_gt_skeleton.txt`` (every joint compared; no skin weights), template / facing / up from
+    ``cases.json``, the joint map from :func:`rigjax.correspondence.auto_correspondence`.
+
+    Parameters
+    ----------
+    case : the case id (``"1347"``). folder : the ``modelsresource`` corpus folder.
+    """
+    root = Path(folder)
+    row = next((c for c in modelsresource_cases(root) if str(c.get("id")) == str(case)), None)
+    if row is None:
+        raise ConfigError(f"{root / 'cases.json'}: no case {case}")
+    if not row.get("gt_skeleton"):
+        raise ConfigError(f"modelsresource {case}: no ground-truth skeleton")
+    template = row.get("template")
+    template = template if template in ("human", "quadruped") else None
+    up, facing = _axis_spec(row.get("up", "+y")), _axis_spec(row.get("faces_toward", "+z"))
+    names, par, P = read_rignet_skeleton(root / row["gt_skeleton"])
+    mesh_path = root / row["file"]
+    V = read_obj_vertices(mesh_path)
+    new_par, attached = _attach_pieces(P, par)
+    corr = auto_correspondence(names, par, P, template, up=up, facing=facing) if template else {}
+    return GroundTruth(
+        model=str(case),
+        mesh_path=mesh_path,
+        vertices=V,
+        joints=P,
+        parents=new_par,
+        names=tuple(names),
+        weighted=np.zeros(len(names), dtype=bool),
+        weights=np.zeros((len(V), len(names))),
+        template=template,
+        correspondence=corr,
+        L=float((V.max(0) - V.min(0)).max()),
+        all_names=tuple(names),
+        all_joints=P,
+        attached_pieces=[(names[r], names[t]) for r, t in attached],
+        input_rotation=_rotation_or_none(up, facing),
+        all_parents=par,
+        has_weights=False,
     )
 
 
@@ -283,8 +477,9 @@ def evaluate_rig(pred_joints, pred_parents, pred_names, pred_weights, gt: Ground
     Returns
     -------
     dict: ``L``, ``cd_j2j``, ``cd_j2b``, ``cd_b2b`` (%), ``mapped`` (see :func:`mapped_joint_error`),
-    ``skin`` (pred2gt) and ``skin_mutual`` (see :func:`skin_metrics`; None without weights), and
-    the counts ``n_pred_joints``, ``n_gt_joints``, ``n_pred_bones``, ``n_gt_bones``.
+    ``skin`` (pred2gt) and ``skin_mutual`` (see :func:`skin_metrics`; None without predicted or
+    ground-truth weights), and the counts ``n_pred_joints``, ``n_gt_joints``, ``n_pred_bones``,
+    ``n_gt_bones``.
     """
     p = default_options().eval if params is None else params
     pj = np.asarray(pred_joints, dtype=np.float64)
@@ -306,7 +501,7 @@ def evaluate_rig(pred_joints, pred_parents, pred_names, pred_weights, gt: Ground
         "skin": None,
         "skin_mutual": None,
     }
-    if pred_weights is not None:
+    if pred_weights is not None and gt.has_weights:
         kw = dict(gt_names=gt.names, vertices=gt.vertices, L=L, params=p)
         args = (pred_weights, pj, pp, gt.weights, gt.joints, gt.parents)
         res["skin"] = skin_metrics(*args, mode="pred2gt", **kw)
