@@ -27,7 +27,7 @@ _EXPORTS = {
 _SUBMODULES = {
     "batch", "deform", "demo", "errors", "evaluate", "field", "geometry", "graph", "io", "learn", "mesh",
     "motion", "params", "penalties", "pipeline", "preview", "procedural", "refine", "search",
-    "skeleton", "skin", "spheres",
+    "skeleton", "skin", "spheres", "view",
 }
 
 __all__ = sorted(_EXPORTS) + ["__version__"]

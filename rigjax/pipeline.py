@@ -117,6 +117,12 @@ class Rig:
                 raise RigError(f"root_translation must be (..., 3) finite, got shape {T.shape}")
         return _deform(self, P, root_translation, method)
 
+    def view(self, **options):
+        """An interactive 3D plotly figure of the rig (:func:`rigjax.view.view_rig`; ``rigjax[view]``)."""
+        from .view import view_rig  # plotly is an optional dependency: imported on use
+
+        return view_rig(self, **options)
+
     def to_gltf(self, path: str | Path, motion=None) -> Path:
         """Write a skinned glTF 2.0 binary (``.glb``), optionally animated by a
         :class:`rigjax.motion.Motion` made for this rig (see :func:`motion_for_rig`).
@@ -177,6 +183,7 @@ class Rig:
             shutil.rmtree(stale, ignore_errors=True)
         try:
             tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
+            os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes it 0700; the rig folder gets the usual mode
         except OSError as e:
             raise RigError(f"{out}: cannot write the output folder ({e.strerror})") from None
         try:
@@ -436,6 +443,12 @@ def rig(
         reasons = "; ".join(report["verdict"]["reasons"])
         print(f"[rigjax] doubtful rig: {reasons}", file=sys.stderr, flush=True)
     return Rig(m, skel, joints_in, w, report, opts)
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def _frame(rotate, up, forward) -> np.ndarray | None:

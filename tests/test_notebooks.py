@@ -25,5 +25,7 @@ def test_notebook_executes_and_shows_figures(name, tmp_path):
     images = [o for o in outputs if o.output_type in ("display_data", "execute_result")
               and any(k.startswith("image/") or k == "text/html" for k in o.get("data", {}))]
     assert images, f"{name} shows no figure inline"
+    if name == "quickstart.ipynb":  # the interactive 3D view (rigjax.view), a plotly figure
+        assert any("application/vnd.plotly.v1+json" in o.get("data", {}) for o in outputs)
     made = [p.name for p in tmp_path.iterdir() if p.name != name and not p.name.startswith(".")]
     assert made, f"{name} wrote nothing next to itself"

@@ -1,6 +1,7 @@
 """End to end: the Python API (rig, Rig, save/load), the CLI and its error handling."""
 
 import json
+import os
 import shutil
 
 import numpy as np
@@ -50,6 +51,9 @@ def test_save_and_load_roundtrip(given_rig, tmp_path):
     names = {p.name for p in out.iterdir()}
     assert {"skeleton.out", "attachment.out", "rig.glb", "report.json", "mesh.obj"} <= names
     assert not [n for n in names if n.startswith(".rigjax-")]
+    mask = os.umask(0)
+    os.umask(mask)
+    assert out.stat().st_mode & 0o777 == 0o777 & ~mask  # the usual folder mode, not mkdtemp's 0700
     rep = json.loads((out / "report.json").read_text())
     assert rep["skeleton"] == "human" and "total" in rep["timings"]
     back = load_rig(out)
