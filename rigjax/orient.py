@@ -178,16 +178,72 @@ class OrientResult:
     seconds: float
 
 
-def _screen(graph, reduced, weights, R, hints, params: OrientParams, embed_params):
-    """The screening search in frame ``R``: (embedding or None when nothing fits, rotated graph)."""
+@dataclasses.dataclass(eq=False)
+class _Frame:
+    """One screened frame: R, its penalty (inf when nothing fits), embedding or None, the rotated
+    graph and hints, and the partial penalty where the screening beam died (None if it did not)."""
+
+    R: np.ndarray
+    penalty: float
+    embedding: object
+    graph: object
+    hints: object
+    dead: float | None
+    rescued: bool = False
+
+
+def _screen(graph, reduced, weights, R, hints, params: OrientParams, embed_params) -> _Frame:
+    """The screening beam search in frame ``R`` (no exact fallback)."""
     g = rotated_graph(graph, R)
+    h = map_hints(hints, lambda p: rotate_points(p, R))
     try:
-        emb = discrete_embed(g, reduced, weights, beam_width=params.beam_width,
-                             hints=map_hints(hints, lambda p: rotate_points(p, R)), params=embed_params,
+        emb = discrete_embed(g, reduced, weights, beam_width=params.beam_width, hints=h, params=embed_params,
                              fallback=False)
-    except EmbeddingError:
-        emb = None
-    return emb, g
+        return _Frame(R, float(emb.penalty), emb, g, h, None)
+    except EmbeddingError as e:
+        return _Frame(R, np.inf, None, g, h, float(e.best_penalty or 0.0))
+
+
+def _rescue(f: _Frame, reduced, weights, params: OrientParams, embed_params) -> None:
+    """Search a frame whose screening beam died again: the exact search in a small budget, then a
+    wider beam (dev: each finds embeddings the other misses on some many-part characters)."""
+    f.rescued = True
+    ep = default_options().embedding if embed_params is None else embed_params
+    ep = dataclasses.replace(ep, exact_max_expansions=int(params.rescue_max_expansions))
+    for width in (0, int(params.rescue_beam_width)):  # the exact search, then a wider beam
+        try:
+            emb = discrete_embed(f.graph, reduced, weights, beam_width=width, hints=f.hints, params=ep,
+                                 fallback=False)
+        except EmbeddingError:
+            continue
+        f.penalty, f.embedding = float(emb.penalty), emb
+        return
+
+
+def _rescue_dead(frames, reduced, weights, params: OrientParams, embed_params, budget: list[int],
+                 below: float = np.inf) -> None:
+    """Rescue (:func:`_rescue`) dead frames, lowest dead-end partial first, while the partial is
+    below the best complete penalty (of ``frames`` and ``below``) and ``rescue_max_partial``;
+    ``budget`` is a one-element counter of the rescues left."""
+    best = min([below, *(f.penalty for f in frames)])
+    dead = sorted((f for f in frames if f.embedding is None and f.dead is not None and not f.rescued),
+                  key=lambda f: f.dead)
+    for f in dead:
+        if budget[0] <= 0 or f.dead >= min(best, params.rescue_max_partial):
+            break
+        budget[0] -= 1
+        _rescue(f, reduced, weights, params, embed_params)
+        best = min(best, f.penalty)
+
+
+def screen(graph, reduced, weights=None, *, hints=None, params: OrientParams | None = None,
+           embed_params: EmbeddingParams | None = None):
+    """The screening search in the frame as given (``[orient] beam_width``; a dead beam is rescued
+    by the small exact search): the Embedding, or None when nothing fits."""
+    params = default_options().orient if params is None else params
+    f = _screen(graph, reduced, weights, np.eye(3), hints, params, embed_params)
+    _rescue_dead([f], reduced, weights, params, embed_params, [1])
+    return f.embedding
 
 
 def cue_set(names, params: OrientParams | None = None):
@@ -238,45 +294,59 @@ def orient(graph, reduced, vertices, weights=None, *, hints=None, params: Orient
     V = np.asarray(vertices, dtype=np.float64)
     names = reduced.full.names
     cache: dict = {}
+    budget = [int(params.rescue_frames)]
 
-    def run(R):
+    def run(R) -> _Frame:
         key = np.round(R, 9).tobytes()
         if key not in cache:
-            emb, g = _screen(graph, reduced, weights, R, hints, params, embed_params)
-            cache[key] = (R, np.inf if emb is None else emb.penalty, emb, g)
+            cache[key] = _screen(graph, reduced, weights, R, hints, params, embed_params)
         return cache[key]
 
     frames = [run(Q) for Q in axis_rotations()]
-    best = min(frames, key=lambda f: f[1])
-    if not np.isfinite(best[1]):
+    _rescue_dead(frames, reduced, weights, params, embed_params, budget)
+    best = min(frames, key=lambda f: f.penalty)
+    if not np.isfinite(best.penalty):
         raise EmbeddingError(f"no frame fits the skeleton {reduced.full.name!r} (24 axis frames tried)",
                              joint=names[0], best_penalty=0.0)
-    Q0 = best[0]
+    Q0 = best.R
     # The yaw is chosen for the pair (frame, its 180-degree partner) together, so that the cues
-    # compare two exactly opposite frames.
+    # compare two exactly opposite frames. A yawed pair must win by the margin (on upright dev
+    # characters small yaws often score a little lower without fitting better).
     pairs = [(run(yaw(a) @ Q0), run(yaw(180.0 + a) @ Q0)) for a in (0.0, *params.yaw_degrees)]
-    sides = list(min(pairs, key=lambda p: min(p[0][1], p[1][1])))
+    _rescue_dead([f for p in pairs for f in p], reduced, weights, params, embed_params, budget,
+                 below=best.penalty)
+    pair_pen = [min(a.penalty, b.penalty) for a, b in pairs]
+    k = int(np.argmin(pair_pen))
+    if k and not pair_pen[k] < (1.0 - params.yaw_margin) * pair_pen[0]:
+        k = 0
+    sides = list(pairs[k])
+    if any(f.embedding is None for f in sides):  # the partner is needed for the front/back cues
+        for f in sides:
+            if f.embedding is None and not f.rescued:
+                _rescue(f, reduced, weights, params, embed_params)
     angles = (0.0, 180.0, *params.yaw_degrees, *(180.0 + a for a in params.yaw_degrees))
     family = [yaw(a) @ Q0 for a in angles]
     cueset = cue_set(names, params)
     cues = []
-    for R, _pen, emb, g in sides:
+    for f in sides:
         cues.append(
-            {} if emb is None else frame_cues(names, emb.joints, rotate_points(V, R), g.centres, g.radii)
+            {} if f.embedding is None
+            else frame_cues(names, f.embedding.joints, rotate_points(V, f.R), f.graph.centres, f.graph.radii)
         )
-    votes = front_votes(cues[0], sides[0][1], cues[1], sides[1][1], cueset)
+    votes = front_votes(cues[0], sides[0].penalty, cues[1], sides[1].penalty, cueset)
     score = float(sum(votes.values()))
-    if sides[0][2] is None or (sides[1][2] is not None and score < 0):
+    if sides[0].embedding is None or (sides[1].embedding is not None and score < 0):
         sides, cues, score = sides[::-1], cues[::-1], -score
         votes = {k: -v for k, v in votes.items()}
-    others = [f for f in frames if min(angle_between(f[0], F) for F in family) > 1e-6]
-    other = min(others, key=lambda f: f[1]) if others else (None, np.inf)
+    others = [f for f in frames if min(angle_between(f.R, F) for F in family) > 1e-6]
+    other = min(others, key=lambda f: f.penalty) if others else None
     return OrientResult(
-        R=sides[0][0], penalty=float(sides[0][1]), embedding=sides[0][2],
-        runner_up=sides[1][0], runner_up_penalty=float(sides[1][1]), front_score=score,
-        axis_runner_up=other[0], axis_runner_up_penalty=float(other[1]),
+        R=sides[0].R, penalty=float(sides[0].penalty), embedding=sides[0].embedding,
+        runner_up=sides[1].R, runner_up_penalty=float(sides[1].penalty), front_score=score,
+        axis_runner_up=None if other is None else other.R,
+        axis_runner_up_penalty=np.inf if other is None else float(other.penalty),
         cues={"chosen": cues[0], "runner_up": cues[1]}, votes=votes,
-        candidates=[(f[0], float(f[1])) for f in cache.values()], seconds=time.perf_counter() - t0,
+        candidates=[(f.R, float(f.penalty)) for f in cache.values()], seconds=time.perf_counter() - t0,
     )
 
 
@@ -337,22 +407,30 @@ def frame_check(graph, reduced, vertices, weights=None, *, embedding=None, hints
     V = np.asarray(vertices, dtype=np.float64)
     names = reduced.full.names
 
-    def run(R):
+    budget = [int(params.rescue_frames)]
+
+    def run(R) -> _Frame:
         return _screen(graph, reduced, weights, R, hints, params, embed_params)
 
     if embedding is None:
-        embedding, g = run(np.eye(3))
+        here = run(np.eye(3))
+        _rescue_dead([here], reduced, weights, params, embed_params, budget)
+        embedding, g = here.embedding, here.graph
     else:
         g = graph
     pen = np.inf if embedding is None else float(embedding.penalty)
     F = yaw(180.0)
-    flip, gf = run(F)
-    pen_f = np.inf if flip is None else float(flip.penalty)
+    flip = run(F)
+    if flip.embedding is None and not flip.rescued:
+        _rescue(flip, reduced, weights, params, embed_params)
     ca = {} if embedding is None else frame_cues(names, embedding.joints, V, g.centres, g.radii)
-    cb = {} if flip is None else frame_cues(names, flip.joints, rotate_points(V, F), gf.centres, gf.radii)
-    votes = front_votes(ca, pen, cb, pen_f, cue_set(names, params))
-    others = [(Q, run(Q)[0]) for Q in axis_rotations()[1:] if angle_between(Q, F) > 1e-6]
-    others = [(Q, np.inf if e is None else float(e.penalty)) for Q, e in others]
-    Qb, pb = min(others, key=lambda x: x[1])
-    return {"front_score": float(sum(votes.values())), "votes": votes, "axis_gap": float(pb - pen),
-            "flip_penalty": pen_f, "best_other_R": Qb, "best_other_penalty": pb}
+    cb = {} if flip.embedding is None else frame_cues(
+        names, flip.embedding.joints, rotate_points(V, F), flip.graph.centres, flip.graph.radii)
+    votes = front_votes(ca, pen, cb, flip.penalty, cue_set(names, params))
+    others = [run(Q) for Q in axis_rotations()[1:] if angle_between(Q, F) > 1e-6]
+    # Only frames that might beat this one are worth rescuing.
+    _rescue_dead(others, reduced, weights, params, embed_params, budget, below=pen)
+    ob = min(others, key=lambda f: f.penalty)
+    return {"front_score": float(sum(votes.values())), "votes": votes, "axis_gap": float(ob.penalty - pen),
+            "flip_penalty": float(flip.penalty), "best_other_R": ob.R,
+            "best_other_penalty": float(ob.penalty)}

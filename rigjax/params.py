@@ -194,6 +194,9 @@ class SkinParams:
     area_epsilon: float = _c(ge=0, le=1)
     sign_type: str = _c(choices=("fast_winding_number", "winding_number", "pseudonormal"))
     lipschitz_skip: bool = _c()
+    progress_vertices: int = _c(ge=0)
+    solve_bones: int = _c(ge=1, le=1000)
+    walk_chunk: int = _c(ge=1)
 
 
 @dataclass(frozen=True)
@@ -254,10 +257,23 @@ class OrientParams:
         180-degree partner). beam_width : beam of each frame's screening search (no exact fallback).
     human_cues / fourleg_cues : front/back cue name -> scale (a cue difference d votes tanh(d / scale);
         ``penalty`` is the partner frame's discrete penalty minus this frame's). Chosen on dev.
+    yaw_margin : a yawed pair replaces the unyawed one only if its penalty is below
+        ``(1 - yaw_margin)`` times the unyawed pair's.
+    rescue_frames, rescue_max_expansions, rescue_max_partial : a frame whose screening beam dies
+        (every beam state a dead end: common on many-part characters) is searched again by the
+        exact best-first search within ``rescue_max_expansions`` states, at most ``rescue_frames``
+        frames per search, lowest dead-end partial penalty first, only while that partial is below
+        both the best complete penalty found and ``rescue_max_partial``; when the exact search
+        finds nothing, a beam of ``rescue_beam_width``.
     """
 
     yaw_degrees: tuple[float, ...] = _c(ge=-180, le=180)
     beam_width: int = _c(ge=1, le=4096)
+    yaw_margin: float = _c(ge=0, lt=1)
+    rescue_frames: int = _c(ge=0, le=64)
+    rescue_max_expansions: int = _c(ge=1, le=10_000_000)
+    rescue_max_partial: float = _c(gt=0)
+    rescue_beam_width: int = _c(ge=1, le=4096)
     human_cues: FrozenMap = _c(gt=0)
     fourleg_cues: FrozenMap = _c(gt=0)
 

@@ -27,7 +27,7 @@ from .geometry import map_hints, rotation_about_axis
 from .io import gltf, pinocchio
 from .mesh import Mesh, load_mesh, mesh_from_arrays, write_obj
 from .motion import load_motion
-from .orient import frame_check, frame_rotation, orient
+from .orient import frame_check, frame_rotation, orient, screen
 from .params import EmbeddingParams, Options, load_options
 from .refine import refine_embedding
 from .search import discrete_embed
@@ -513,8 +513,8 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
                 )
             else:
                 found[t.name] = stages.run(
-                    "screen", discrete_embed, disc.graph, red, weights, beam_width=opts.orient.beam_width,
-                    hints=hints_n, params=opts.embedding, fallback=False,
+                    "screen", screen, disc.graph, red, weights, hints=hints_n, params=opts.orient,
+                    embed_params=opts.embedding,
                 )
         except EmbeddingError:
             found[t.name] = None

@@ -711,8 +711,9 @@ def discrete_embed(
     hints : dict joint name -> (x, y, z) or ((x, y, z), radius), see :func:`candidate_sites`.
     params : :class:`rigjax.params.EmbeddingParams`, default ``default_options().embedding``.
     fallback : when a beam (``beam_width > 0``) finds nothing after dropping states, run the exact
-        search within the budget (default); False raises EmbeddingError at once (for screening many
-        frames or templates).
+        search within the budget, and when the exact search's budget ends with nothing, try wider
+        beams (default); False raises EmbeddingError at once (for screening many frames or
+        templates).
     return_final : also return the beam's last layer (for :func:`best_embeddings`).
     augment : optional (C, n) per-joint, per-sphere loss; the beam ranks states by penalty minus
         its sum (loss-augmented search). Needs ``beam_width > 0``.
@@ -769,7 +770,7 @@ def discrete_embed(
             res.expanded += first.expanded
             if first.deepest > res.deepest:
                 res.deepest, res.deepest_penalty = first.deepest, first.deepest_penalty
-        if res.sites is None and not exact.optimal:
+        if res.sites is None and not exact.optimal and fallback:
             # The budget ran out before any complete embedding: wider beams still find one fast
             # (an unproved answer, flagged as such, beats an error after the budget).
             for width in (64, 256, 1024):  # a few times the seed beam's default of 16
