@@ -141,7 +141,11 @@ class SignedDistance:
         if self.sign_type == "pseudonormal":
             t = igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_PSEUDONORMAL
             return np.asarray(igl.signed_distance(P, self.V, self.F, sign_type=t)[0], dtype=np.float64)
-        d = np.sqrt(np.maximum(self._aabb.squared_distance(self.V, self.F, P)[0], 0.0))
+        # Queried in Morton order (the answers do not depend on it): neighbouring queries walk the
+        # same tree nodes, ~20% faster on big meshes.
+        order = np.argsort(_morton(P), kind="stable")
+        d = np.empty(len(P))
+        d[order] = np.sqrt(np.maximum(self._aabb.squared_distance(self.V, self.F, P[order])[0], 0.0))
         sign = np.zeros(len(P))
         if witness_points is not None and self.closed:
             gap = np.linalg.norm(witness_points - P[:, None, :], axis=2)
@@ -167,10 +171,23 @@ class SignedDistance:
         return self(P)
 
 
+def _morton(P: np.ndarray, bits: int = 10) -> np.ndarray:
+    """(N,) int64 Morton (Z-order) codes of (N, 3) points on a 2^bits grid over their bounding box."""
+    lo, hi = P.min(axis=0), P.max(axis=0)
+    scale = (1 << bits) / np.where(hi > lo, hi - lo, 1.0)
+    q = np.clip(((P - lo) * scale).astype(np.int64), 0, (1 << bits) - 1)
+    code = np.zeros(len(P), dtype=np.int64)
+    for b in range(bits):
+        for axis in range(3):
+            code |= ((q[:, axis] >> b) & 1) << (3 * b + axis)
+    return code
+
+
 def _is_closed(F: np.ndarray) -> bool:
     """Every undirected edge is shared by exactly two faces (watertight, edge-manifold)."""
     e = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
-    _, counts = np.unique(e, axis=0, return_counts=True)
+    # One int64 key per edge: np.unique(axis=0) is ~10x slower (seconds at 1M faces).
+    _, counts = np.unique(e[:, 0] * (int(F.max(initial=0)) + 1) + e[:, 1], return_counts=True)
     return bool(len(counts)) and bool((counts == 2).all())
 
 

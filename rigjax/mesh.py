@@ -21,6 +21,7 @@ import base64
 import io
 import json
 import struct
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -194,6 +195,9 @@ def _parse_obj(path: Path, corners: bool):
         text = path.read_bytes().decode("utf-8-sig", errors="replace")  # a BOM is not part of line 1
     except OSError as e:
         raise MeshError(f"{path}: cannot read ({e.strerror})") from None
+    fast = _parse_plain_obj(text, corners)
+    if fast is not None:
+        return fast
     verts: list[list[float]] = []
     tris: list[tuple[int, int, int]] = []
     vt: list[list[float]] = []
@@ -266,6 +270,53 @@ def _parse_obj(path: Path, corners: bool):
             "mtllib": mtllib,
         }
     return V, F, info, look
+
+
+def _parse_plain_obj(text: str, corners: bool):
+    """:func:`_parse_obj` for the plainest OBJ (only ``v x y z`` lines, then only ``f a b c`` lines
+    with positive indices, comments, ``o`` / ``g`` / ``s``), vectorised: the same result ~10x
+    faster on big meshes. None for anything else (the general parser then reads it)."""
+    lines = text.splitlines()
+    vl, fl = [], []
+    for line in lines:
+        head = line[:2]
+        if head == "v ":
+            if fl:
+                return None  # a vertex after a face: the general parser's order rules apply
+            vl.append(line)
+        elif head == "f ":
+            fl.append(line)
+        elif line and line[0] not in "#ogs" and line.strip():
+            return None
+    V = _plain_numbers(vl, np.float64)
+    F = _plain_numbers(fl, np.int64)
+    if V is None or F is None:
+        return None
+    F -= 1
+    if len(F) and (F.min() < 0 or F.max() >= len(V)):
+        return None
+    info = {"polygons_triangulated": 0, "faces_skipped": 0}
+    look = None
+    if corners:
+        look = {
+            "vt": np.zeros((0, 2)), "vn": np.zeros((0, 3)), "corner": np.full((len(F), 3, 2), -1, np.int64),
+            "material": np.full(len(F), -1, np.int64), "mtl_names": [], "mtllib": [],
+        }
+    return V, F, info, look
+
+
+def _plain_numbers(lines: list[str], dtype) -> np.ndarray | None:
+    """``(n, 3)`` numbers of lines ``"x a b c"`` (single spaces, exactly three numbers), or None."""
+    block = "\n".join([line[2:] for line in lines])
+    if "  " in block or "\t" in block or any(line.count(" ") != 3 for line in lines):
+        return None
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a token numpy cannot read ends the parse with a warning
+        try:
+            a = np.fromstring(block, dtype=dtype, sep=" ") if lines else np.zeros(0, dtype)
+        except (ValueError, DeprecationWarning):
+            return None
+    return a.reshape(-1, 3) if len(a) == 3 * len(lines) else None
 
 
 def _obj_ref(parts: list[str], k: int, n: int) -> int:
@@ -728,14 +779,14 @@ def write_obj(path: str | Path, mesh: Mesh) -> Path:
     a = mesh.appearance if arrays is not None else None
     buf = io.StringIO()
     buf.write("# written by rigjax: the input mesh of a rig\n")
-    np.savetxt(buf, V, fmt="v %.17g %.17g %.17g")
+    _write_rows(buf, V, fmt="v %.17g %.17g %.17g")
     if a is None:
-        np.savetxt(buf, F + 1, fmt="f %d %d %d")
+        _write_rows(buf, F + 1, fmt="f %d %d %d")
     else:
         if a.uv is not None:
-            np.savetxt(buf, np.c_[a.uv[:, 0], 1.0 - a.uv[:, 1]], fmt="vt %.17g %.17g")
+            _write_rows(buf, np.c_[a.uv[:, 0], 1.0 - a.uv[:, 1]], fmt="vt %.17g %.17g")
         if a.normal is not None:
-            np.savetxt(buf, a.normal, fmt="vn %.17g %.17g %.17g")
+            _write_rows(buf, a.normal, fmt="vn %.17g %.17g %.17g")
         vi = F + 1
         ai = a.faces + 1
         if a.uv is not None and a.normal is not None:
@@ -750,9 +801,16 @@ def write_obj(path: str | Path, mesh: Mesh) -> Path:
         for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, len(F)], strict=True):
             k = int(a.material[lo])
             buf.write(f"usemtl material_{k}\n" if k >= 0 else "usemtl none\n")
-            np.savetxt(buf, cols[lo:hi], fmt=fmt)
+            _write_rows(buf, cols[lo:hi], fmt=fmt)
     path.write_text(buf.getvalue())
     return path
+
+
+def _write_rows(buf, X: np.ndarray, fmt: str, chunk: int = 65536) -> None:
+    """``np.savetxt(buf, X, fmt=fmt)`` (the same text), ~5x faster: one ``%`` per chunk of rows."""
+    for i in range(0, len(X), chunk):
+        part = X[i : i + chunk]
+        buf.write(("\n".join([fmt] * len(part)) + "\n") % tuple(part.ravel().tolist()))
 
 
 def _read(path: Path, look: list | None = None) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
@@ -863,8 +921,13 @@ def _clean_faces(F: np.ndarray, V: np.ndarray, area_tol: float) -> tuple[np.ndar
     # Orientation-independent key (sorted triple) and orientation (even/odd rotation of the sorted one).
     key = np.sort(G, axis=1)
     orient = _parity(G)
-    _, group = np.unique(key, axis=0, return_inverse=True)
-    group = group.reshape(-1)
+    # Group ids of the sorted triples, numbered in lexicographic order as np.unique(axis=0) does
+    # (which is ~10x slower on big meshes).
+    order = np.lexsort(key.T[::-1])
+    new_row = np.ones(len(G), bool)
+    new_row[1:] = (key[order[1:]] != key[order[:-1]]).any(axis=1)
+    group = np.empty(len(G), np.int64)
+    group[order] = np.cumsum(new_row) - 1
     cls = group * 2 + orient
     _, first = np.unique(cls, return_index=True)
     repeated = np.ones(len(G), bool)
@@ -884,7 +947,11 @@ def _clean_faces(F: np.ndarray, V: np.ndarray, area_tol: float) -> tuple[np.ndar
 def _edges(F: np.ndarray):
     """Undirected edge ids per face corner, edge list, and use counts."""
     d = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    e, inv, counts = np.unique(np.sort(d, axis=1), axis=0, return_inverse=True, return_counts=True)
+    # One int64 key per edge (lo * n + hi) sorts as the rows do: np.unique(axis=0) is ~10x slower.
+    n = int(F.max()) + 1 if len(F) else 1
+    s = np.sort(d, axis=1)
+    key, inv, counts = np.unique(s[:, 0] * n + s[:, 1], return_inverse=True, return_counts=True)
+    e = np.stack([key // n, key % n], axis=1)
     return d, e, inv.reshape(-1), counts
 
 
@@ -1018,7 +1085,7 @@ def mesh_from_arrays(
     diag.update(_read_diag or {})
     # Only the vertices some face names count: a stray vertex far away (common in exported files)
     # must not set the weld and area tolerances.
-    ref = np.unique(F)
+    ref = np.flatnonzero(np.bincount(F.ravel(), minlength=len(V)))  # np.unique(F), in O(F)
     lo, hi = V[ref].min(0), V[ref].max(0)
     with np.errstate(over="ignore"):  # an overflowing size is refused just below
         diagonal = float(np.hypot.reduce(hi - lo))
@@ -1039,7 +1106,7 @@ def mesh_from_arrays(
         dist, near = cKDTree(V[ref]).query(V[unref], distance_upper_bound=np.nextafter(tol, np.inf))
         hit = np.isfinite(dist)
         rep[unref[hit]] = rep[ref[near[hit]]]
-    diag["welded_vertices"] = int(len(ref) - len(np.unique(rep[ref])))
+    diag["welded_vertices"] = int(len(ref) - np.count_nonzero(np.bincount(rep[ref], minlength=len(V))))
     # 2. Faces.
     Fw, counts = _clean_faces(rep[F], V, float(p.degenerate_area) * diagonal**2)
     diag.update(counts)

@@ -7,7 +7,7 @@ a 60° normal cone) get heat ``H_i = k / (1e-8 + dmin)^2``. Then
     (-L + diag(H S)) w_b = H S [b is a visible nearest bone]
 
 with ``L`` the unhalved cotangent Laplacian (cot = a.b / (1e-6 + |a x b|)) and ``S_i`` twice the
-1-ring area. One sparse LU factorization serves all bones (one multi-RHS solve). Weights are
+1-ring area. One sparse LU factorization serves all bones (a few bones per triangular solve). Weights are
 clipped to <= 1, values <= 1e-8 dropped, and each vertex normalised to sum 1.
 
 Everything is in normalized units; the signed distance is negative inside.
@@ -15,9 +15,12 @@ Everything is in normalized units; the signed distance is negative inside.
 
 from __future__ import annotations
 
+import dataclasses
+import sys
 import time
 from typing import Any, Protocol
 
+import igl
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -233,7 +236,13 @@ def bone_heat_arrays(
     """
     p = default_options().skin if params is None else params
     t0 = time.perf_counter()
-    V, F, hot, d, S, report = _heat_mask(V, F, joints, parents, field, p)
+    say = _progress(len(V), p)
+    if p.decimate_vertices and len(V) > p.decimate_vertices:
+        coarse = _coarse_bone_heat(V, F, joints, parents, field, p, say)
+        if coarse is not None:
+            coarse[1]["seconds"]["total"] = time.perf_counter() - t0
+            return coarse
+    V, F, hot, d, S, report = _heat_mask(V, F, joints, parents, field, p, say)
     sec = report["seconds"]
 
     t = time.perf_counter()
@@ -246,8 +255,14 @@ def bone_heat_arrays(
     t = time.perf_counter()
     lu = _factor(A)
     sec["factor"] = time.perf_counter() - t
+    say(f"factored the {len(V)}-vertex heat system in {sec['factor']:.1f} s")
     t = time.perf_counter()
-    w = lu.solve(rhs)
+    # A few bones per triangular solve: SuperLU is ~2x faster this way than with every bone at once.
+    B, step = rhs.shape[1], int(p.solve_bones)
+    w = np.empty_like(rhs)
+    for b in range(0, B, step):
+        w[:, b : b + step] = lu.solve(np.ascontiguousarray(rhs[:, b : b + step]))
+        say(f"solved bones {min(b + step, B)}/{B} ({time.perf_counter() - t:.1f} s)")
     sec["solve"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -264,6 +279,48 @@ def bone_heat_arrays(
     sec["post"] = time.perf_counter() - t
     sec["total"] = time.perf_counter() - t0
     report["zero_rows"] = int(zero.sum())
+    return w, report
+
+
+def _coarse_bone_heat(V, F, joints, parents, field, p: SkinParams, say):
+    """Bone heat of a decimated copy of the mesh (``p.decimate_faces`` faces, libigl's edge
+    collapse), carried to every vertex by the barycentric coordinates of its closest point on the
+    copy; the lines of sight still go through ``field`` (default: the exact distance to the full
+    mesh). None (solve the full mesh) when the mesh is not edge-manifold, which the collapse needs.
+    The cost in accuracy is measured in ``benchmarks/bench_big_mesh.py --decimation-error``."""
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F).astype(np.int64)
+    if len(F) <= p.decimate_faces or F.ndim != 2 or F.shape[1:] != (3,) or F.min() < 0 or F.max() >= len(V):
+        return None
+    e = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    if np.unique(e[:, 0] * len(V) + e[:, 1], return_counts=True)[1].max() > 2:
+        return None
+    t = time.perf_counter()
+    Fi = np.asfortranarray(F.astype(np.int32))
+    U, G, _, _ = igl.decimate(np.asfortranarray(V), Fi, int(p.decimate_faces))
+    U, G = np.ascontiguousarray(U, dtype=np.float64), np.ascontiguousarray(G, dtype=np.int64)
+    t_dec = time.perf_counter() - t
+    say(f"solving on a decimated copy: {len(V)} -> {len(U)} vertices in {t_dec:.1f} s")
+    if field is None:
+        try:
+            field = SignedDistance(V, F, p.sign_type)
+        except ValueError as err:
+            raise SkinningError(str(err)) from None
+    full = dataclasses.replace(p, decimate_vertices=0)
+    Wc, report = bone_heat_arrays(U, G, joints, parents, field=field, params=full)
+    t = time.perf_counter()
+    _, face, closest = igl.point_mesh_squared_distance(V, U, G)
+    T = G[face]
+    bc = np.asarray(igl.barycentric_coordinates(closest, U[T[:, 0]], U[T[:, 1]], U[T[:, 2]]))
+    bc = np.clip(bc, 0.0, None)
+    tot = bc.sum(axis=1, keepdims=True)
+    bc = np.where(tot > 0, bc / np.where(tot > 0, tot, 1.0), 1.0 / 3.0)
+    w = np.einsum("nk,nkb->nb", bc, Wc[T])
+    w = np.where(w > p.min_weight, w, 0.0)
+    w = w / w.sum(axis=1, keepdims=True)  # each row blends rows that sum to 1: never all zero
+    report["seconds"].update(decimate=t_dec, transfer=time.perf_counter() - t)
+    report["decimated"] = {"vertices": int(len(U)), "faces": int(len(G))}
+    report["vertices"] = int(len(V))
     return w, report
 
 
@@ -284,11 +341,27 @@ def heat_mask(
     non-differentiable part of bone heat; :func:`bone_heat_jax` takes it as given.
     """
     p = default_options().skin if params is None else params
-    _, _, hot, _, _, report = _heat_mask(V, F, joints, parents, field, p)
+    _, _, hot, _, _, report = _heat_mask(V, F, joints, parents, field, p, _progress(len(V), p))
     return hot, report
 
 
-def _heat_mask(V, F, joints, parents, field, p):
+def _quiet(msg: str) -> None:
+    pass
+
+
+def _progress(n_vertices: int, p: SkinParams):
+    """A ``say(msg)`` that writes ``[rigjax] attach: msg`` to stderr for meshes of at least
+    ``p.progress_vertices`` vertices (0: never), else does nothing."""
+    if not p.progress_vertices or n_vertices < p.progress_vertices:
+        return _quiet
+
+    def say(msg: str) -> None:
+        print(f"[rigjax] attach: {msg}", file=sys.stderr, flush=True)
+
+    return say
+
+
+def _heat_mask(V, F, joints, parents, field, p, say=_quiet):
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F).astype(np.int64)
     if V.ndim != 2 or V.shape[1] != 3 or len(V) == 0 or not np.all(np.isfinite(V)):
@@ -323,17 +396,27 @@ def _heat_mask(V, F, joints, parents, field, p):
             field = SignedDistance(V, F, p.sign_type)
         except ValueError as e:
             raise SkinningError(str(e)) from None
-    sight, calls = line_of_sight(
-        field,
-        V[vi[cone]],
-        proj[cone],
-        p.visibility_tolerance,
-        int(p.visibility_steps),
-        lipschitz_skip=bool(p.lipschitz_skip) and exact,
-        start_values=np.zeros(int(cone.sum())),  # the walks start at mesh vertices: distance 0
-    )
+    walks = np.flatnonzero(cone)
+    sight = np.zeros(len(walks), bool)
+    calls = 0
+    # The walks are independent: a bounded number at once bounds the memory (the walk keeps
+    # ~(visibility_steps + 1) floats per walk) and changes no answer.
+    for k in range(0, len(walks), int(p.walk_chunk)):
+        w = walks[k : k + int(p.walk_chunk)]
+        sight[k : k + len(w)], c = line_of_sight(
+            field,
+            V[vi[w]],
+            proj[w],
+            p.visibility_tolerance,
+            int(p.visibility_steps),
+            lipschitz_skip=bool(p.lipschitz_skip) and exact,
+            start_values=np.zeros(len(w)),  # the walks start at mesh vertices: distance 0
+        )
+        calls += c
+        if len(walks) > p.walk_chunk:
+            say(f"lines of sight {k + len(w)}/{len(walks)} ({time.perf_counter() - t:.1f} s)")
     vis = np.zeros(len(vi), bool)
-    vis[np.flatnonzero(cone)[sight]] = True
+    vis[walks[sight]] = True
     hot = np.zeros((n, B), bool)
     hot[vi[vis], bi[vis]] = True
     no_visible = ~hot.any(axis=1)
@@ -343,6 +426,7 @@ def _heat_mask(V, F, joints, parents, field, p):
     cold = np.bincount(comp, hot.any(axis=1), minlength=n_comp)[comp] == 0
     hot[cold] = tied[cold]
     sec["visibility"] = time.perf_counter() - t
+    say(f"{int(cone.sum())} lines of sight to the nearest bones in {sec['visibility']:.1f} s")
 
     report: dict[str, Any] = {
         "seconds": sec,
@@ -371,11 +455,12 @@ def _closest_points(X: np.ndarray, heads: np.ndarray, tails: np.ndarray) -> np.n
 
 def _factor(A: sp.csc_matrix):
     try:
-        # A is symmetric (positive definite once every piece has heat): a minimum-degree ordering
-        # of A + A^T with diagonal pivots (SuperLU's symmetric mode) is a Cholesky in effect and
-        # ~100x faster than SuperLU's default partial pivoting here (0.04 s vs 3.6 s, 13k vertices).
+        # A is symmetric (positive definite once every piece has heat): diagonal pivots (SuperLU's
+        # symmetric mode) make this a Cholesky in effect, ~100x faster than partial pivoting. COLAMD
+        # rather than SuperLU's minimum degree on A + A^T: a little more fill, but factoring with
+        # that took 15 s at 59k vertices (COLAMD: 1.2 s) and minutes at 235k.
         return spla.splu(
-            A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True}
+            A, permc_spec="COLAMD", diag_pivot_thresh=0.0, options={"SymmetricMode": True}
         )
     except RuntimeError as e:
         raise SkinningError(f"bone-heat system could not be factored ({e})") from None

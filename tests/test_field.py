@@ -286,3 +286,16 @@ def test_field_functions_are_float64_without_global_x64():
         v = field_value(f, np.full((2, 3), 0.5))
         g = field_gradient(f, np.full((2, 3), 0.5))
     assert v.dtype == jnp.float64 and g.dtype == jnp.float64
+
+
+def test_is_closed_matches_counting_edges_by_rows():
+    """The one-key edge count agrees with np.unique over edge rows, closed and open."""
+    rng = np.random.default_rng(3)
+    closed = trimesh.creation.icosphere(subdivisions=2)
+    F = np.asarray(closed.faces, dtype=np.int64)
+    perm = rng.permutation(F.max() + 1)  # vertex ids in no particular order
+    for faces in (F, perm[F], perm[F][1:], np.vstack([perm[F], perm[F][:1]])):
+        e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+        _, counts = np.unique(e, axis=0, return_counts=True)
+        assert fieldmod._is_closed(faces) == bool((counts == 2).all())
+    assert fieldmod._is_closed(perm[F]) and not fieldmod._is_closed(perm[F][1:])

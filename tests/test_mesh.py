@@ -13,6 +13,7 @@ import trimesh
 from conftest import REFERENCE, require_shared
 from scipy.spatial import cKDTree
 
+import rigjax.mesh as meshmod
 from rigjax.errors import MeshError
 from rigjax.mesh import Mesh, load_mesh, mesh_from_arrays, read_obj
 from rigjax.params import default_options
@@ -514,3 +515,40 @@ def test_skinned_gltf_is_placed_in_bind_pose(tmp_path):
     rigid_rest = (V + [0.0, 0.5, 0.0]) @ W1_rest[:3, :3].T + W1_rest[:3, 3]
     assert cKDTree(plain.vertices).query(rigid_rest)[0].max() < 1e-6
     assert cKDTree(expected).query(plain.vertices)[0].max() > 1.0
+
+
+def test_plain_obj_fast_path_reads_like_the_general_parser(tmp_path, monkeypatch):
+    """The vectorised reader of plain OBJ files gives the general parser's arrays and look, and
+    leaves anything else (vt, quads, negative indices, a vertex after a face, bad numbers) to it."""
+    ch = make_biped(seed=2)
+    plain = write_obj(tmp_path / "plain.obj", ch.vertices, ch.faces)
+    body = plain.read_text()
+    cases = {
+        "plain": body,
+        "comments": "# c\no x\ng y\ns off\n\n" + body,
+        "vt": body + "vt 0 0\n",
+        "quad": body + "f 1 2 3 4\n",
+        "negative": body + "f -1 -2 -3\n",
+        "vertex after a face": body + "v 0 0 0\nf 1 2 3\n",
+        "tabs": body.replace("v ", "v\t", 1),
+        "four coordinates": body.replace("\nv ", "\nv 1 ", 1),
+    }
+    for name, text in cases.items():
+        p = tmp_path / f"{name.replace(' ', '_')}.obj"
+        p.write_text(text)
+        fast = meshmod._parse_obj(p, True)
+        assert (meshmod._parse_plain_obj(text, True) is not None) == (name in ("plain", "comments")), name
+        with monkeypatch.context() as mp:
+            mp.setattr(meshmod, "_parse_plain_obj", lambda text, corners: None)
+            slow = meshmod._parse_obj(p, True)
+        np.testing.assert_array_equal(fast[0], slow[0])
+        np.testing.assert_array_equal(fast[1], slow[1])
+        assert fast[2] == slow[2]
+        for k in ("vt", "vn", "corner", "material"):
+            assert fast[3][k].shape == slow[3][k].shape and fast[3][k].dtype == slow[3][k].dtype
+            np.testing.assert_array_equal(fast[3][k], slow[3][k])
+        assert fast[3]["mtl_names"] == slow[3]["mtl_names"] and fast[3]["mtllib"] == slow[3]["mtllib"]
+    bad = tmp_path / "bad.obj"
+    bad.write_text(body + "f 1 2 x\n")
+    with pytest.raises(MeshError, match="bad face"):
+        load_mesh(bad)

@@ -1,6 +1,7 @@
 """Bone heat: against the original's attachment.out, analytic cases, fallbacks, the walk, the matrix."""
 
 import dataclasses
+import types
 
 import igl
 import jax
@@ -450,3 +451,59 @@ def test_bone_heat_jax_matches_and_its_gradient_is_right():
         e[j, k] = h
         fd = (float(loss(jnp.asarray(J + e))) - float(loss(jnp.asarray(J - e)))) / (2 * h)
         assert abs(fd - g[j, k]) <= 1e-4 * max(1.0, abs(fd)), (j, k, fd, g[j, k])
+
+
+def test_progress_on_stderr_changes_nothing(capsys):
+    """From ``progress_vertices`` on, bone heat reports its phases on stderr; the weights do not
+    depend on it, nor (beyond round-off) on how many bones share a triangular solve."""
+    V, F = _capsule()
+    J = np.array([[0.3, 0.5, 0.5], [0.45, 0.5, 0.5], [0.55, 0.5, 0.5], [0.7, 0.5, 0.5]])
+    P = [-1, 0, 1, 2]
+    W0, _ = bone_heat_arrays(V, F, J, P, params=dataclasses.replace(SKIN, progress_vertices=0))
+    assert capsys.readouterr().err == ""
+    W0b, _ = bone_heat_arrays(V, F, J, P, params=dataclasses.replace(SKIN, progress_vertices=len(V) + 1))
+    assert capsys.readouterr().err == ""
+    W1, _ = bone_heat_arrays(V, F, J, P, params=dataclasses.replace(SKIN, progress_vertices=len(V)))
+    err = capsys.readouterr().err
+    assert "[rigjax] attach: factored" in err and "solved bones 3/3" in err and "lines of sight" in err
+    np.testing.assert_array_equal(W0, W0b)
+    np.testing.assert_array_equal(W1, W0)
+    for k in (1, 2, 100):
+        Wk, _ = bone_heat_arrays(V, F, J, P, params=dataclasses.replace(SKIN, solve_bones=k))
+        np.testing.assert_allclose(Wk, W0, rtol=0, atol=1e-13)
+
+
+def test_walks_in_chunks_give_the_same_mask():
+    """Lines of sight walked a few at a time (bounded memory) see exactly what one batch sees."""
+    V, F = _capsule()
+    J = np.array([[0.3, 0.5, 0.5], [0.45, 0.52, 0.5], [0.55, 0.5, 0.48], [0.7, 0.5, 0.5]])
+    P = [-1, 0, 1, 2]
+    field = build_distance_field(types.SimpleNamespace(vertices=V, faces=F))  # V is normalized
+    for f in (None, field):
+        hot, rep = heat_mask(V, F, J, P, field=f)
+        hot7, rep7 = heat_mask(V, F, J, P, field=f, params=dataclasses.replace(SKIN, walk_chunk=7))
+        assert rep["walks"] > 7 and rep7["field_calls"] > rep["field_calls"]
+        np.testing.assert_array_equal(hot7, hot)
+
+
+def test_decimated_solve_is_close_and_only_for_manifold_meshes():
+    """Above ``decimate_vertices`` the heat is solved on a decimated copy and carried back: valid
+    weights near the full solve's (the cost in accuracy the benchmark reports); a mesh the edge
+    collapse cannot take (a non-manifold edge) is solved in full."""
+    V, F = _capsule()
+    V, F = trimesh.remesh.subdivide(V, F)
+    J = np.array([[0.3, 0.5, 0.5], [0.45, 0.5, 0.5], [0.55, 0.5, 0.5], [0.7, 0.5, 0.5]])
+    P = [-1, 0, 1, 2]
+    W, rep = bone_heat_arrays(V, F, J, P)
+    assert "decimated" not in rep  # the default threshold is far above this mesh
+    coarse = dataclasses.replace(SKIN, decimate_vertices=1000, decimate_faces=len(F) // 4)
+    Wd, rep_d = bone_heat_arrays(V, F, J, P, params=coarse)
+    _check_valid(Wd, len(V), 3)
+    assert rep_d["vertices"] == len(V) and rep_d["decimated"]["faces"] <= len(F) // 4
+    assert {"decimate", "transfer", "total"} <= set(rep_d["seconds"])
+    assert np.abs(Wd - W).sum(axis=1).mean() < 0.05
+    assert (Wd.argmax(1) == W.argmax(1)).mean() > 0.95
+    a, b = F[0, 0], F[0, 1]  # an edge of two faces; a fin on it makes three
+    Vf = np.vstack([V, (V[a] + V[b]) / 2 + [0.0, 0.0, 0.01]])
+    _, rep_f = bone_heat_arrays(Vf, np.vstack([F, [[a, b, len(V)]]]), J, P, params=coarse)
+    assert "decimated" not in rep_f and rep_f["vertices"] == len(Vf)
