@@ -72,9 +72,10 @@ DISCRETE_NAMES = ("dist", "global_dot", "sym", "double", "foot", "dup", "dot", "
 REFINE_NAMES = ("surface", "length", "orientation", "symmetry")
 
 
-def _c(*, gt=None, ge=None, le=None, lt=None, choices=None, length=None):
-    """A field with range metadata (checked by :func:`_build`)."""
-    return field(metadata={"gt": gt, "ge": ge, "le": le, "lt": lt, "choices": choices, "length": length})
+def _c(*, gt=None, ge=None, le=None, lt=None, choices=None, length=None, values=None):
+    """A field with range metadata (checked by :func:`_build`); ``values="str"``: a table of names."""
+    return field(metadata={"gt": gt, "ge": ge, "le": le, "lt": lt, "choices": choices, "length": length,
+                           "values": values})
 
 
 @dataclass(frozen=True)
@@ -138,6 +139,7 @@ class EmbeddingParams:
     kernel_chunk: int = _c(ge=16, le=1 << 16)
     kernel_chunk_small: int = _c(ge=16, le=1 << 16)
     state_pad: int = _c(ge=1, le=4096)
+    midline_factor: float = _c(ge=0, le=100)
 
 
 @dataclass(frozen=True)
@@ -197,6 +199,8 @@ class SkinParams:
     progress_vertices: int = _c(ge=0)
     solve_bones: int = _c(ge=1, le=1000)
     walk_chunk: int = _c(ge=1)
+    decimate_vertices: int = _c(ge=0)
+    decimate_faces: int = _c(ge=1000)
 
 
 @dataclass(frozen=True)
@@ -281,9 +285,11 @@ class OrientParams:
 @dataclass(frozen=True)
 class TemplateParams:
     """``skeleton="auto"`` (:mod:`rigjax.template_select`): the built-in templates tried, each
-    template's median right-rig penalty, and whether scores are normalised by it."""
+    template's median right-rig penalty, and whether scores are normalised by it. ``variants``:
+    template -> the template it varies (tried only when that one ranks first)."""
 
     candidates: tuple[str, ...] = _c()
+    variants: FrozenMap = _c(values="str")
     typical_penalty: FrozenMap = _c(gt=0)
     min_penalty: float = _c(ge=0)
     normalize: bool = _c()
@@ -421,6 +427,10 @@ def _value(tp, value, meta, where: str, default=None):
         if not isinstance(value, dict):
             raise ConfigError(f"{where} must be a table, got {value!r}")
         base = dict(default or {})
+        if meta.get("values") == "str":  # a table of names: any keys, string values
+            if not all(isinstance(v, str) for v in value.values()):
+                raise ConfigError(f"{where} must be a table of strings, got {value!r}")
+            return FrozenMap(dict(value))
         for k, v in value.items():
             if default is not None and k not in default:
                 raise ConfigError(f"{where}: unknown key {k!r}{_nearest(k, default)}")

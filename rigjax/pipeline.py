@@ -428,7 +428,8 @@ def rig(
             "verdict", _verdict, work, skel, disc, emb, choice, opts, hints
         )
     w, skin_report = stages.run(
-        "attach", bone_heat, work, joints_n, skel.parents, field=field_, params=opts.skin
+        "attach", bone_heat, work, joints_n, skel.parents, field=field_,
+        params=opts.skin if stages.verbose else dataclasses.replace(opts.skin, progress_vertices=0)
     )
     w = np.asarray(w, dtype=np.float64)
     if not np.all(np.isfinite(w)) or (w < 0).any():
@@ -487,7 +488,7 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
     """Find the frame (unless given) and the template (if ``auto``) on one discretization of the
     mesh as given. Returns (skeleton, R or None, the rotated mesh and its discretization when
     they can be reused (else None, None), choice info for the verdict)."""
-    choice: dict[str, Any] = {}
+    choice: dict[str, Any] = {"auto_template": auto_template}
     if not auto_template and R_user is not None:
         report["orientation"] = {"source": "given", "R": R_user}
         return templates[0], R_user, None, None, choice
@@ -503,7 +504,15 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
     )
     weights = np.asarray(opts.weights.discrete)
     found: dict[str, Any] = {}
-    for t in templates:
+    names = {t.name for t in templates}
+    variants = {k: v for k, v in opts.template.variants.items()
+                if auto_template and v in names and k in names}
+    for t in [t for t in templates if t.name not in variants] + [t for t in templates if t.name in variants]:
+        if t.name in variants:
+            pens = {k: (np.inf if v is None else float(v.penalty)) for k, v in found.items()}
+            ranked = rank_templates(pens, opts.template)
+            if not np.isfinite(ranked[0]["penalty"]) or ranked[0]["template"] != variants[t.name]:
+                continue
         red = reduce_skeleton(t)
         try:
             if R_user is None:
@@ -601,6 +610,7 @@ def _verdict(work: Mesh, skel: Skeleton, disc, emb, choice: dict, opts: Options,
         exact=emb.report.get("optimal") is True, front_score=choice.get("front_score"),
         axis_gap=choice.get("axis_gap"), template_gap=choice.get("template_gap"),
         typical_penalty=opts.template.typical_penalty.get(skel.name),
+        template=skel.name if choice.get("auto_template") else None,
     )
     out = verdict(signals, opts.verdict)
     out["signals"] = signals

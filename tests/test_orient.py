@@ -2,7 +2,10 @@
 
 import numpy as np
 import pytest
+from conftest import SHARED, require_shared
 
+from rigjax.errors import EmbeddingError
+from rigjax.mesh import load_mesh, mesh_from_arrays
 from rigjax.orient import (
     angle_between,
     axis_rotations,
@@ -11,9 +14,12 @@ from rigjax.orient import (
     parse_rotation,
     rotate_points,
     rotated_graph,
+    screen,
     yaw,
 )
+from rigjax.params import default_options
 from rigjax.procedural import make_biped, make_quadruped
+from rigjax.search import discrete_embed
 from rigjax.skeleton import load_skeleton, reduce_skeleton
 from rigjax.spheres import discretize
 
@@ -90,3 +96,22 @@ def test_frame_check_of_a_right_and_a_flipped_frame(biped):
     F = yaw(180)
     bad = frame_check(rotated_graph(d.graph, F), red, rotate_points(m.vertices, F))
     assert bad["front_score"] < -0.5
+
+
+def test_a_dead_screening_beam_is_rescued():
+    """On a many-part dev character (quaternius_woman_2017, upright) every state of the width-16
+    screening beam is a dead end; the rescue (small exact search, then a wider beam) finds the
+    embedding the full exact search finds."""
+    require_shared("corpus", "rigged_more")
+    opts = default_options()
+    m = load_mesh(SHARED / "corpus" / "rigged_more" / "quaternius_woman_2017" / "Animated_Woman.bind.obj")
+    R = frame_rotation(up="+y", forward="+x")  # its correspondence: y up, facing +x
+    graph = discretize(mesh_from_arrays(m.input_vertices @ R.T, m.faces)).graph
+    red = reduce_skeleton(load_skeleton("human"))
+    with pytest.raises(EmbeddingError):
+        discrete_embed(graph, red, beam_width=opts.orient.beam_width, fallback=False)
+    got = screen(graph, red)
+    assert got is not None
+    best = discrete_embed(graph, red)
+    assert best.report["optimal"] is True
+    assert got.penalty == pytest.approx(best.penalty, rel=1e-9)

@@ -61,6 +61,8 @@ def test_auto_template_tells_a_quadruped_from_a_human(biped, quadruped):
     assert len(rq.report["templates"]) == 3
     rh = rig((biped.vertices @ axis_rotations()[5].T, biped.faces))
     assert rh.report["skeleton"] == "human"
+    # The horse varies the quadruped: searched only when the quadruped ranks first.
+    assert {t["template"] for t in rh.report["templates"]} == {"human", "quadruped"}
 
 
 def test_a_wrong_frame_given_is_doubtful(biped):
