@@ -507,7 +507,8 @@ def run_character(ch: Character, cache: Cache, seed: int, k: int) -> dict:
         row["seconds"] = time.perf_counter() - t0
         return row
     c.append({"kind": "upright", "label": "right" if right else "wrong", "status": status(up),
-              "reasons": up["report"]["verdict"]["reasons"], "why": why})
+              "reasons": up["report"]["verdict"]["reasons"], "why": why,
+              "signals": up["report"]["verdict"].get("signals")})
     if right:
         other = next((s["axis_runner_up"] for s in rand if s.get("axis_runner_up") is not None), None)
         family_R = (np.eye(3), yaw(180.0))
@@ -534,6 +535,7 @@ def run_character(ch: Character, cache: Cache, seed: int, k: int) -> dict:
             c.append({"kind": kind, "label": "wrong" if wrong else "same", "status": status(res),
                       "seconds": res["seconds"],
                       "reasons": res["report"]["verdict"]["reasons"],
+                      "signals": res["report"]["verdict"].get("signals"),
                       "why": "other template" if kind == "template"
                       else f"ends moved {100 * dist / diag:.1f}%"})
     row["seconds"] = time.perf_counter() - t0

@@ -61,6 +61,7 @@ from ._x64 import float64
 from .errors import EmbeddingError, SkeletonError
 from .geometry import next_pow2
 from .params import EmbeddingParams, default_options
+from .spheres import mirror_plane_x
 
 # ----------------------------------------------------------------------------------------------
 # Candidate sites
@@ -144,6 +145,16 @@ def candidate_sites(
     out = []
     for c in range(reduced.n_joints):
         out.append(fat if reduced.c_fat[c] else limb if leaf[c] else every)
+    if p.midline_factor > 0 and len(fat):
+        # Unpaired fat joints on the template's midplane (hips, shoulders, head) lie on the
+        # character's mirror plane: a big sphere in one eye, ear or crest of a cartoon head is not
+        # the head (not in the original; 0 = Pinocchio's candidates).
+        x0 = mirror_plane_x(graph.centres, graph.radii)
+        mid = fat[np.abs(graph.centres[fat, 0] - x0) <= p.midline_factor * graph.radii[fat]]
+        for c in range(reduced.n_joints):
+            on_plane = reduced.c_sym[c] < 0 and abs(reduced.c_positions[c][0]) < 1e-9
+            if len(mid) and reduced.c_fat[c] and on_plane:
+                out[c] = mid
     full = reduced.full
     for name, value in (hints or {}).items():
         f = full.index(name)  # SkeletonError for an unknown name

@@ -387,6 +387,31 @@ def join_parts(spheres: Spheres, graph: Graph, field: DistanceField, params: Sph
     return spheres, graph, info
 
 
+def mirror_plane_x(centres: np.ndarray, radii: np.ndarray, span: float = 0.1, steps: int = 81) -> float:
+    """x of the plane x = x0 that best mirrors the spheres (not in the original).
+
+    centres (n, 3), radii (n,) (normalized units, the character facing +z so that left and right are
+    along x). x0 minimises the r^3-weighted mean distance from each centre mirrored in the plane to
+    the nearest centre, over ``steps`` planes within ``span`` of the r^3-weighted median x. A held
+    prop or a shield moves the weighted median, not the best mirror.
+    """
+    C, r = np.asarray(centres, dtype=np.float64), np.asarray(radii, dtype=np.float64)
+    if len(C) == 0:
+        return 0.0
+    w = r**3
+    order = np.argsort(C[:, 0], kind="stable")
+    cw = np.cumsum(w[order])
+    med = float(C[order[min(np.searchsorted(cw, 0.5 * cw[-1]), len(C) - 1)], 0])
+    tree = cKDTree(C)
+    xs = med + np.linspace(-span, span, steps)
+    cost = np.empty(len(xs))
+    for k, x0 in enumerate(xs):
+        M = C.copy()
+        M[:, 0] = 2.0 * x0 - M[:, 0]
+        cost[k] = np.dot(w, tree.query(M)[0])
+    return float(xs[int(np.argmin(cost))])
+
+
 @dataclass(frozen=True, eq=False)
 class Discretization:
     """Everything the discretization produces.

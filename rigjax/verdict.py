@@ -24,7 +24,8 @@ def bone_samples(joints, parents, per_bone: int = 10) -> np.ndarray:
 
 def rig_signals(names, parents, joints, vertices, *, symmetric=None, signed_distance=None,
                 penalty=None, basis=None, exact=None, front_score=None, axis_gap=None,
-                template_gap=None, typical_penalty=None, outside_tolerance: float = 0.005) -> dict:
+                template_gap=None, typical_penalty=None, template=None,
+                outside_tolerance: float = 0.005) -> dict:
     """Signals of a rig in the template frame (y up, facing +z, left at -x; normalized units).
 
     names, parents, joints (J, 3): the skeleton and its joints. vertices (V, 3): the mesh.
@@ -36,6 +37,8 @@ def rig_signals(names, parents, joints, vertices, *, symmetric=None, signed_dist
         frame with other axes minus this one's. template_gap : fair score gap to the runner-up
         template (rigjax.template_select). typical_penalty : median penalty of right rigs of
         this template (``[template] typical_penalty`` of the options) -> signal ``penalty_ratio``.
+        template : the template's name when it was chosen automatically (``skeleton="auto"``): a
+        poor fit then means that no template fits the shape (signal ``template``, a str).
     """
     J = np.asarray(joints, dtype=np.float64)
     V = np.asarray(vertices, dtype=np.float64)
@@ -78,6 +81,8 @@ def rig_signals(names, parents, joints, vertices, *, symmetric=None, signed_dist
                  ("template_gap", template_gap)):
         if v is not None:
             s[k] = v if isinstance(v, bool) else float(v)
+    if template is not None:
+        s["template"] = str(template)
     return s
 
 
@@ -110,4 +115,10 @@ def verdict(signals: dict, params: VerdictParams | None = None) -> dict:
     if s.get("exact") is False:
         if p.not_exact_is_doubtful:
             reasons.append("the search is not proved optimal")
+    poor = s.get("penalty", 0.0) > p.max_penalty or s.get("penalty_ratio", 0.0) > p.max_penalty_ratio
+    if poor and "template" in s:
+        # The best of every template fits badly (a fish, a snake, a legless body): say that first,
+        # rather than only listing the symptoms of the skeleton that was forced in.
+        reasons.insert(0, f"no template fits this shape well (best: {s['template']}, penalty "
+                          f"{s['penalty']:.3g})")
     return {"status": "doubtful" if reasons else "ok", "reasons": reasons}

@@ -8,16 +8,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import require_shared
 
 from rigjax import learn
-from rigjax._config import packaged
+from rigjax._config import packaged, read_toml, splits
 from rigjax.errors import ConfigError
 from rigjax.graph import graph_from_edges
+from rigjax.learn import data as learn_data
+from rigjax.learn import discrete as learn_discrete_mod
 from rigjax.learn import refine_weights
 from rigjax.params import default_options, load_options
-from rigjax.search import best_embeddings
+from rigjax.search import best_embeddings, score_embedding
 
 DISCRETE = packaged("learn", "discrete.toml")
+ARTIST = packaged("learn", "artist.toml")
 REFINE = packaged("learn", "refine.toml")
 VAR = 0.15  # the configs' [data] variation: the examples are shared with run_learn's (module cache)
 PAPER = default_options().weights
@@ -337,3 +341,210 @@ def test_loss_augmentation_decomposes_delta(shape):
         total = aug[np.arange(4), sites].sum()
         assert total == pytest.approx(0.2 * learn.structured_loss(g, good, sites, 0.3, "mean", shape))
     assert learn.loss_augmentation(g, good, 0.2, 0.3, kind="max") is None
+    ends = np.array([False, True, False, True])  # delta_joints = "ends": only these count
+    aug = learn.loss_augmentation(g, good, margin=0.2, tau=0.3, shape=shape, joints=ends)
+    for _ in range(20):
+        sites = rng.integers(0, 12, 4)
+        want = 0.2 * learn.structured_loss(g, good, sites, 0.3, "mean", shape, joints=ends)
+        assert aug[np.arange(4), sites].sum() == pytest.approx(want)
+        brute = np.mean([learn.structured_loss(g, good[[c]], sites[[c]], 0.3, "mean", shape) for c in (1, 3)])
+        assert want == pytest.approx(0.2 * brute)
+
+
+def _oracle_top(ex, w, s):
+    aug = learn.loss_augmentation(ex.graph, ex.good, s.margin, s.tau, s.delta, s.delta_shape)
+    return best_embeddings(ex.graph, ex.reduced, k=s.beam_keep, weights=w, beam_width=s.beam_width,
+                           augment=aug)[0][0]  # fmt: skip
+
+
+def test_discrete_best_iterate_is_chosen_on_the_prediction(monkeypatch):
+    """Defect: the "best iterate" was chosen by the loss-augmented oracle's accuracy. Here the
+    prediction (the pipeline's search) is right only at the start weights and wrong after every fit,
+    while the oracle's top embedding is wrong throughout (margin 2): select = best must give back the
+    start weights (iteration 0), though the loss on the working sets is lower later."""
+    exs = [learn.procedural_example("biped", s, VAR) for s in (1, 2)]
+    over = {"learn": {"iterations": 2, "inner_steps": 50, "margin": 2.0}}
+    cfg = learn.load_config(DISCRETE, overrides=over)
+    s = learn.discrete_settings(cfg)
+    w0 = np.asarray(PAPER.discrete)
+    wrong = {ex.name: _oracle_top(ex, w0, s) for ex in exs}
+    assert all(np.any(learn.site_distances(ex.graph, ex.good, wrong[ex.name]) >= s.tau) for ex in exs)
+    seen = []
+
+    def fake_predict(ex, w, beam_width, embedding):
+        seen.append(beam_width)
+        return ex.good if np.array_equal(w, w0) else wrong[ex.name]
+
+    monkeypatch.setattr(learn_discrete_mod, "_predict", fake_predict)
+    res = learn.learn_discrete(exs, s, weights0=w0)
+    assert [r["n_correct"] for r in res.curve] == [2, 0, 0]
+    assert not np.allclose(res.curve[-1]["weights"], w0)  # the fits moved (else nothing is tested)
+    assert res.extra["pool_losses"][-1] < res.extra["pool_losses"][0]
+    assert res.extra["selected"] == 0
+    np.testing.assert_array_equal(res.weights, w0)
+    assert set(seen) == {None}  # predict_beam_width = -1: the pipeline's own search
+
+
+def test_learn_refine_excludes_a_real_unconverged_solve(monkeypatch):
+    """Defect: gradients of solves that did not converge were averaged in. A real solve forced not to
+    converge (``final_max_steps = 1``) has a finite, non-zero gradient that would move the step; the
+    learner must leave it out, count and name it, and step on the converged example's gradient alone."""
+    ex = learn.procedural_example("biped", 1, VAR)
+    bad = dataclasses.replace(ex, name="bad")
+    params = small_refine_params()
+    starved = dataclasses.replace(params, final_max_steps=1)
+    theta = np.log(PAPER.refine)
+    r_good = learn.refine_loss(ex, theta, params=params)
+    r_bad = learn.refine_loss(bad, theta, params=starved)
+    assert r_good.converged and not r_bad.converged and r_bad.result != 0
+    assert np.all(np.isfinite(r_bad.grad)) and np.linalg.norm(r_bad.grad - r_good.grad) > 1e-3 * np.abs(
+        r_good.grad).max()  # averaging it in would change the step  # fmt: skip
+    real = refine_weights.refine_loss
+
+    def starving(e, th, joints0=None, params=None):
+        return real(e, th, joints0=joints0, params=starved if e.name == "bad" else params)
+
+    monkeypatch.setattr(refine_weights, "refine_loss", starving)
+    s = learn.RefineSettings(iterations=1, learning_rate=0.1, optimizer="sgd", fix_scale=False, select="last")
+    res = learn.learn_refine([ex, bad], s, weights0=PAPER.refine, refine=params)
+    assert res.curve[0]["n_dropped"] == 1 and res.curve[0]["dropped"] == ["bad"]
+    np.testing.assert_allclose(np.log(res.weights), theta - 0.1 * r_good.grad, rtol=1e-9, atol=1e-12)
+    assert res.curve[0]["loss"] == pytest.approx((r_good.loss + r_bad.loss) / 2)
+
+
+def test_fit_weights_scale_constraint():
+    """scale = (direction, target, w_max): every iterate stays on w . direction = target (no clip
+    active) and the loss still goes down; with w_max the weights are clipped."""
+    rng = np.random.default_rng(3)
+    pool = random_pool(rng, N=4, K=6)
+    hyper = learn.Hyper(0.01, 0.8, 1.0)
+    direction = np.asarray(pool.phi_good).mean(0)
+    w0 = np.full(9, 0.03)
+    target = float(w0 @ direction)
+    sc = (jnp.asarray(direction), jnp.asarray(target), jnp.asarray(np.inf))
+    w, _ = learn.fit_weights(jnp.asarray(w0), pool, hyper, 0.003, 100, "adam", sc)
+    w = np.asarray(w)
+    assert float(w @ direction) == pytest.approx(target, rel=1e-9)
+    assert np.all(w >= 0) and not np.allclose(w, w0)
+    assert float(learn.margin_loss(w, pool, hyper)[0]) < float(learn.margin_loss(w0, pool, hyper)[0])
+    sc = (jnp.asarray(direction), jnp.asarray(target), jnp.asarray(0.031))
+    w, _ = learn.fit_weights(jnp.asarray(w0), pool, hyper, 0.003, 100, "adam", sc)
+    assert np.all(np.asarray(w) <= 0.031 + 1e-15)
+
+
+def test_learn_discrete_uniform_start_keeps_the_papers_scale():
+    """scale = "paper": the (uniform) start and every iterate keep the labels' mean penalty at the
+    paper weights' (up to the max_ratio clip, which only lowers it)."""
+    exs = [learn.procedural_example("biped", s, VAR) for s in (1, 2)]
+    over = {"learn": {"iterations": 2, "inner_steps": 50, "scale": "paper", "max_ratio": 5.0}}
+    cfg = learn.load_config(DISCRETE, overrides=over)
+    res = learn.learn_discrete(exs, learn.discrete_settings(cfg), weights0=np.full(9, 0.1))
+    direction, target, w_max = res.extra["scale"]
+    phis = [score_embedding(ex.graph, ex.reduced, ex.good, PAPER.discrete)[1] for ex in exs]
+    np.testing.assert_allclose(direction, np.mean(phis, axis=0), rtol=1e-9)
+    assert target == pytest.approx(float(np.asarray(PAPER.discrete) @ direction))
+    assert np.all(res.initial == res.initial[0]) and float(res.initial @ direction) == pytest.approx(target)
+    for r in res.curve:
+        w = np.asarray(r["weights"])
+        assert float(w @ direction) <= target * (1 + 1e-9) and np.all(w <= w_max + 1e-12)
+    assert float(res.weights @ direction) > 0.5 * target
+
+
+def test_dev_artist_rigs_never_test():
+    """Every dev artist rig (rigged/ dev models, rigged_more/), none of the test split."""
+    names = learn_data.dev_rigged_models()
+    test = set(splits()["test"]["rigged"])
+    assert not test & set(names)
+    assert {"cesium_man", "fox", "quaternius_wolf", "male_base_mesh"} <= set(names)
+    for n in names:
+        cfg = read_toml(packaged("correspondence", n + ".toml"))
+        assert cfg["template"] and cfg.get("corpus", "rigged") in ("rigged", "rigged_more")
+    n_more = sum(read_toml(p).get("corpus") == "rigged_more" and bool(read_toml(p).get("template"))
+                 for p in packaged("correspondence").glob("*.toml"))  # fmt: skip
+    assert len(names) == n_more + 4
+    for n in ("quaternius_deer", "robot_expressive", "rigged_figure"):  # test models (rigged_test/, rigged/)
+        with pytest.raises(ConfigError, match="never learn on test"):
+            learn.rigged_example(n, require_shared())
+    assert learn_data.family("quaternius_wolf") == "quaternius" and learn_data.family("fox") == "fox"
+    assert learn_data.family("kaykit_knight") == "kaykit"
+
+
+@pytest.mark.parametrize("name", ["quaternius_men_farmer", "quaternius_man_2017"])
+def test_rigged_more_example_labels(name):
+    """A rigged_more artist rig as an example (quaternius_man_2017 has an [input_rotation]): the
+    refinement target is the artist joints in the pipeline's normalized upright frame (brute force:
+    the correspondence's joints rotated and normalized by hand), unmapped toes masked; the label
+    is the candidate sphere nearest each end's target, which lies within the artist's end segment."""
+    shared = require_shared("corpus", "rigged_more", name)
+    ex = learn.rigged_example(name, shared.parent.parent.parent)
+    gt = ex.info["gt"]
+    R = np.eye(3) if gt.input_rotation is None else gt.input_rotation
+    V = ex.info["mesh"].vertices
+    assert np.ptp(V, axis=0).max() == pytest.approx(0.9)  # the pipeline's normalisation
+    pos = dict(zip(gt.all_names, gt.all_joints))
+    mesh = ex.info["mesh"]
+    for i, jn in enumerate(ex.skeleton.names):
+        g = gt.correspondence.get(jn)
+        assert ex.gt_mask[i] == bool(g)
+        if g:  # brute force: rotate, then the normalized mesh's affine map from its input vertices
+            np.testing.assert_allclose(ex.gt_joints[i], mesh.to_normalized(pos[g] @ R.T), atol=1e-9)
+    names = list(ex.skeleton.names)
+    # upright: the head above the hips above the ankles (template frame y up)
+    assert ex.gt_joints[names.index("head"), 1] > ex.gt_joints[names.index("hips"), 1]
+    assert ex.gt_joints[names.index("hips"), 1] > ex.gt_joints[names.index("lankle"), 1]
+    cands = learn_data.candidate_sites(ex.graph, ex.reduced)
+    for c in range(ex.reduced.n_joints):
+        d = np.linalg.norm(ex.graph.centres[cands[c]] - ex.target[c], axis=1)
+        assert ex.good[c] == cands[c][np.argmin(d)]
+    L = 0.9
+    assert np.all(np.linalg.norm(ex.graph.centres[ex.good] - ex.target, axis=1) < 0.05 * L)
+    if not gt.correspondence.get("lfoot"):
+        assert ex.info["end_targets"]["lfoot"].endswith(gt.correspondence["lankle"])
+        ankle = ex.gt_joints[names.index("lankle")]
+        foot_t = ex.target[list(ex.reduced.c_to_f).index(names.index("lfoot"))]
+        assert foot_t[1] < ankle[1] + 0.02 and np.linalg.norm(foot_t - ankle) < 0.1 * L  # in the foot
+
+
+def test_artist_config_small_runs(tmp_path):
+    """configs/learn/artist.toml [small]: two artist rigs, writes a weights TOML on the paper's scale."""
+    require_shared("corpus", "rigged_more", "quaternius_men_farmer")
+    out = tmp_path / "a.toml"
+    res = learn.run_learn("discrete", ARTIST, out, variant="small", progress=False,
+                          shared=require_shared())  # fmt: skip
+    w = load_options(out).weights
+    np.testing.assert_allclose(w.discrete, res.weights, rtol=1e-5)
+    direction, target, _ = res.extra["scale"]
+    assert 0.5 * target < float(res.weights @ direction) <= target * (1 + 1e-9)
+
+
+def test_delta_joints_ends_are_the_leaves():
+    ex = learn.procedural_example("biped", 1, VAR)
+    s = learn.discrete_settings(learn.load_config(DISCRETE, overrides={"learn": {"delta_joints": "ends"}}))
+    sel = learn_discrete_mod.delta_joints(ex, s)
+    names = [ex.skeleton.names[f] for f in ex.reduced.c_to_f]
+    assert sorted(n for n, k in zip(names, sel) if k) == sorted(["head", "lfoot", "rfoot", "lhand", "rhand"])
+    s_all = dataclasses.replace(s, delta_joints="all")
+    assert learn_discrete_mod.delta_joints(ex, s_all).all()
+
+
+def test_completed_label_stays_in_the_search_space():
+    """The completed label of an artist rig: the ends as the nearest label, each inner joint a candidate
+    sphere within INNER_RADIUS of its artist target, and no worse under uniform weights than the nearest
+    label (which is one of the enumerated combinations)."""
+    shared = require_shared("corpus", "rigged_more", "quaternius_men_farmer")
+    ex = learn.rigged_example("quaternius_men_farmer", shared.parent.parent.parent)
+    good, how = learn_data._complete(ex.graph, ex.skeleton, ex.reduced, ex.target, ex.good)
+    assert how == "completed"
+    cands = learn_data.candidate_sites(ex.graph, ex.reduced)
+    leaf = [f not in list(ex.skeleton.parents) for f in ex.reduced.c_to_f]
+    for c in range(ex.reduced.n_joints):
+        assert good[c] in cands[c]
+        if leaf[c]:
+            assert good[c] == ex.good[c]
+        else:
+            assert np.linalg.norm(ex.graph.centres[good[c]] - ex.target[c]) <= learn_data.INNER_RADIUS
+    uni = np.full(9, float(np.mean(PAPER.discrete)))
+    pen = score_embedding(ex.graph, ex.reduced, good, uni)[0]
+    assert pen <= score_embedding(ex.graph, ex.reduced, ex.good, uni)[0] + 1e-12
+    with pytest.raises(ConfigError, match="label"):
+        learn.rigged_example("quaternius_men_farmer", shared.parent.parent.parent, label="median")

@@ -17,8 +17,16 @@ from rigjax.graph import graph_from_edges
 from rigjax.mesh import mesh_from_arrays
 from rigjax.params import default_options
 from rigjax.procedural import make_capsule, make_sphere, make_two_spheres
-from rigjax.skeleton import load_skeleton
-from rigjax.spheres import _labels, bridge_components, discretize, join_parts, small_components
+from rigjax.search import candidate_sites, fat_vertices
+from rigjax.skeleton import load_skeleton, reduce_skeleton
+from rigjax.spheres import (
+    _labels,
+    bridge_components,
+    discretize,
+    join_parts,
+    mirror_plane_x,
+    small_components,
+)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
 import bench_real  # noqa: E402
@@ -145,3 +153,39 @@ def test_rigged_more_correspondences(monkeypatch):
     # Without an explicit corpus the config's ``corpus`` key picks the folder under the shared root.
     monkeypatch.setenv("RIGJAX_SHARED", str(SHARED))
     assert load_ground_truth(MORE[0].stem).mesh_path.parent.parent.name == "rigged_more"
+
+
+def test_mirror_plane_ignores_a_prop():
+    """The mirror plane of a symmetric sphere set, found to the scan's step, whatever a prop on one
+    side does to the weighted median."""
+    rng = np.random.default_rng(3)
+    half = rng.uniform([0.02, 0.1, 0.3], [0.2, 0.9, 0.6], size=(60, 3))
+    r = rng.uniform(0.01, 0.05, size=60)
+    x0 = 0.4873
+    C = np.concatenate([half, half * [-1, 1, 1]]) + [x0, 0, 0]
+    R = np.concatenate([r, r])
+    prop = np.column_stack([np.full(8, x0 + 0.3), np.linspace(0.2, 0.8, 8), np.full(8, 0.45)])
+    C, R = np.concatenate([C, prop]), np.concatenate([R, np.full(8, 0.06)])
+    assert abs(mirror_plane_x(C, R) - x0) <= 0.2 / 80 / 2 + 1e-12
+
+
+def test_midline_fat_joints_avoid_big_off_plane_spheres():
+    """A head with two big 'eyes' beside the midline: the unpaired fat joints get only the fat
+    spheres on the mirror plane; paired and leaf joints keep theirs; factor 0 is the original."""
+    ys = np.linspace(0.1, 0.9, 17)
+    spine = np.column_stack([np.full(17, 0.5), ys, np.full(17, 0.5)])
+    eyes = np.array([[0.38, 0.85, 0.5], [0.62, 0.85, 0.5]])
+    C = np.concatenate([spine, eyes])
+    R = np.concatenate([np.full(17, 0.03), [0.08, 0.08]])
+    E = np.array([(i, i + 1) for i in range(16)] + [(16, 17), (16, 18)])
+    g = graph_from_edges(C, R, E)
+    red = reduce_skeleton(load_skeleton("human"))
+    orig = candidate_sites(g, red, dataclasses.replace(OPTS.embedding, midline_factor=0.0, fat_count=5))
+    new = candidate_sites(g, red, dataclasses.replace(OPTS.embedding, midline_factor=0.5, fat_count=5))
+    fat = set(np.flatnonzero(fat_vertices(g, 5)))
+    for c in range(red.n_joints):
+        if red.c_fat[c]:
+            assert set(orig[c]) == fat and {17, 18} <= fat
+            assert set(new[c]) == fat - {17, 18}
+        else:
+            assert np.array_equal(orig[c], new[c])

@@ -64,3 +64,26 @@ def test_rank_templates_is_fair():
     assert r[0]["template"] == "human"
     r = rank_templates({"human": np.inf, "quadruped": 0.3})
     assert r[0]["template"] == "quadruped"
+
+
+def test_poor_fit_of_the_automatic_template_says_no_template_fits(biped):
+    """skeleton auto: when even the best template fits badly (a fish, a snake), the verdict says
+    so first; a template the user named gets only the symptoms, a good fit nothing."""
+    c, m, d = biped
+    skel = load_skeleton("human")
+    red = reduce_skeleton(skel)
+    gt = dict(zip(skel.names, c.normalized_joints(m)))
+    # A legless-like fit: both feet forced up into the hands' spheres.
+    bad = discrete_embed(d.graph, red, hints={"lfoot": tuple(gt["lhand"]), "rfoot": tuple(gt["rhand"])},
+                         fallback=False)
+    s = _signals(skel, bad.joints, m.vertices, d, bad, template="human", typical_penalty=0.0152)
+    assert s["penalty"] > 0.25 or s["penalty_ratio"] > 5.0, s  # the forced fit is a poor one
+    v = verdict(s)
+    assert v["status"] == "doubtful"
+    assert v["reasons"][0].startswith("no template fits this shape well (best: human, penalty "), v
+    named = verdict(_signals(skel, bad.joints, m.vertices, d, bad, typical_penalty=0.0152))
+    assert named["status"] == "doubtful" and not any("no template" in r for r in named["reasons"])
+    good = discrete_embed(d.graph, red)
+    ok = verdict(_signals(skel, c.normalized_joints(m), m.vertices, d, good, template="human",
+                          typical_penalty=0.0152, front_score=3.0, axis_gap=0.2))
+    assert ok["status"] == "ok", ok

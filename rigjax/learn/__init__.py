@@ -13,6 +13,8 @@ from .data import (
     Example,
     build_examples,
     clear_examples,
+    dev_rigged_models,
+    family,
     procedural_example,
     reference_example,
     rigged_example,
@@ -54,7 +56,8 @@ from .run import (
 
 __all__ = [
     "DISCRETE_NAMES", "REFINE_NAMES", "LearnResult", "Example", "build_examples", "procedural_example",
-    "reference_example", "rigged_example", "clear_cache", "DiscreteSettings", "Pool", "Hyper",
+    "reference_example", "rigged_example", "dev_rigged_models", "family", "clear_cache",
+    "DiscreteSettings", "Pool", "Hyper",
     "margin_loss", "fit_weights", "structured_loss", "loss_augmentation", "site_distances",
     "learn_discrete", "evaluate_discrete", "summarize", "RefineSettings", "RefineEval", "refine_start",
     "refine_loss", "learn_refine", "evaluate_refine", "load_config", "discrete_settings",

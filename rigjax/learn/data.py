@@ -2,7 +2,8 @@
 
 Sources: ``procedural`` characters (:mod:`rigjax.procedural`, exact ground truth), the original
 program's dev embeddings (``reference``: ``X_discrete.txt`` of ``<shared>/reference/pinocchio``)
-and rigged dev models (``rigged``: ground truth through the correspondence configs). The dev split
+and dev artist rigs (``rigged``: ``rigged/`` dev models and ``rigged_more/``, the artist skeleton
+mapped onto the template through the correspondence configs; :func:`rigged_example` says how). The dev split
 only (``configs/splits.toml``): a test name is a ConfigError. Units: normalized (the mesh's
 longest side 0.9).
 
@@ -12,21 +13,23 @@ learners and evaluations in one process share discretizations; :func:`clear_cach
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
+from itertools import product
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .._config import splits
+from .._config import packaged, read_toml, splits
 from .._x64 import float64
 from ..errors import ConfigError
-from ..evaluate import load_ground_truth, rigged_corpus, shared_root
+from ..evaluate import correspondence_config, load_ground_truth, rigged_corpus, shared_root
 from ..graph import graph_from_edges
 from ..mesh import load_mesh, mesh_from_arrays
+from ..params import default_options
 from ..procedural import make_biped, make_quadruped
-from ..search import candidate_sites
+from ..search import candidate_sites, score_embedding
 from ..skeleton import load_skeleton, reduce_skeleton
 from ..spheres import discretize
 from ._common import progress as progress_bar
@@ -162,46 +165,201 @@ def reference_example(name: str, graph_kind: str = "ours", shared: str | Path | 
     return _reference(name, graph_kind, str(shared_root(shared)))
 
 
+#: Asset-source prefixes that name a family (a publisher's style: same skeleton conventions, same modelling).
+FAMILY_PREFIXES = ("quaternius", "kaykit", "gdquest", "godot")
+
+
+def family(name: str) -> str:
+    """The asset family of a rigged model: its source prefix (``quaternius_wolf`` -> ``quaternius``), else
+    the model itself (``cesium_man``). Leave-one-family-out folds never split a family."""
+    head = name.split("_", 1)[0]
+    return head if head in FAMILY_PREFIXES else name
+
+
+def _rigged_corpus_name(name: str) -> str:
+    """The corpus of a dev artist rig, from its correspondence config; ConfigError for anything that is
+    not dev (the test models of ``rigged/``, ``rigged_test/``, models without a template)."""
+    try:
+        cfg = correspondence_config(name)
+    except ConfigError:
+        cfg = {}
+    corpus = str(cfg.get("corpus", "rigged"))
+    if corpus == "rigged":
+        _dev("rigged", [name])
+    elif corpus != "rigged_more":
+        raise ConfigError(
+            f"{name!r} is in corpus {corpus!r}, not dev (configs/splits.toml): never learn on test data"
+        )
+    if not cfg.get("template"):
+        raise ConfigError(f"rigged {name!r}: no correspondence config with a template")
+    return corpus
+
+
+def dev_rigged_models() -> list[str]:
+    """Every dev artist rig with a template: the dev models of ``rigged/`` (``configs/splits.toml``) and
+    every ``configs/correspondence/*.toml`` with ``corpus = "rigged_more"``, sorted."""
+    dev = set(splits().get("dev", {}).get("rigged", []))
+    out = []
+    for path in sorted(packaged("correspondence").glob("*.toml")):
+        cfg = read_toml(path)
+        corpus = cfg.get("corpus", "rigged")
+        if cfg.get("template") and (corpus == "rigged_more" or (corpus == "rigged" and path.stem in dev)):
+            out.append(path.stem)
+    return out
+
+
+def _subtree_skin_centroid(gt, gname: str) -> np.ndarray | None:
+    """(3,) input coordinates: the centroid of the vertices whose dominant skin weight is on ``gname`` or a
+    joint below it (compared joints), None when that subtree carries no vertex."""
+    names = list(gt.names)
+    if gname not in names:
+        return None
+    members = {names.index(gname)}
+    grew = True
+    while grew:
+        kids = {k for k, p in enumerate(gt.parents) if p in members} - members
+        members |= kids
+        grew = bool(kids)
+    W = gt.weights
+    carried = W.max(axis=1) > 0
+    dom = np.argmax(W, axis=1)
+    sel = carried & np.isin(dom, sorted(members))
+    return gt.vertices[sel].mean(axis=0) if sel.any() else None
+
+
+#: Label modes of artist rigs (see :func:`rigged_example`).
+LABELS = ("nearest", "completed")
+#: ``completed`` labels: an inner joint within this of its artist target (normalized units), among its
+#: INNER_KEEP nearest candidates.
+INNER_RADIUS = 0.15
+INNER_KEEP = 8
+
+
+def _complete(graph, skel, red, target: np.ndarray, nearest: np.ndarray) -> tuple[np.ndarray, str]:
+    """The ``completed`` label: the ends at their nearest candidate spheres (as ``nearest``), each inner
+    reduced joint at the candidate sphere within INNER_RADIUS of its target (at most INNER_KEEP nearest)
+    that gives the lowest uniform-weight penalty, by enumeration (the label stays in the search's own
+    candidate sets); the nearest label when no combination is free of hard rejections."""
+    leaf = [f not in list(skel.parents) for f in red.c_to_f]
+    cands = candidate_sites(graph, red)
+    X = graph.centres
+    choices = []
+    for c, cs in enumerate(cands):
+        if leaf[c]:
+            choices.append([int(nearest[c])])
+            continue
+        d = np.linalg.norm(X[cs] - target[c], axis=1)
+        keep = cs[np.argsort(d)[:INNER_KEEP]]
+        keep = keep[np.linalg.norm(X[keep] - target[c], axis=1) <= INNER_RADIUS]
+        choices.append([int(x) for x in keep] or [int(nearest[c])])
+    w = np.full(9, float(np.mean(default_options().weights.discrete)))
+    best, best_pen = None, np.inf
+    for sites in product(*choices):
+        pen, phi = score_embedding(graph, red, np.asarray(sites), w)
+        if np.all(phi < 0.1 * default_options().embedding.nomatch) and pen < best_pen:
+            best, best_pen = np.asarray(sites, np.int64), pen
+    if best is None:
+        return nearest, "nearest (every completion hard-rejected)"
+    return best, "completed"
+
+
 @lru_cache(maxsize=CACHE_SIZE)
-def _rigged(name: str, corpus: str) -> Example:
+def _rigged(name: str, corpus: str, label: str = "nearest") -> Example:
     gt = load_ground_truth(name, corpus)
-    if gt.template is None:
-        raise ConfigError(f"rigged {name!r}: no template in its correspondence config")
     skel, red = _skeleton(gt.template)
-    mesh = load_mesh(gt.mesh_path)
+    m = load_mesh(gt.mesh_path)
+    R = gt.input_rotation
+    # The pipeline's frame (rigjax.rig(..., rotate=R) as benchmarks/bench_real.py): the input vertices
+    # rotated, then normalized again; joints and skin follow the same map.
+    work = m if R is None else mesh_from_arrays(m.input_vertices @ R.T, m.faces, source=str(gt.mesh_path))
+    Rm = np.eye(3) if R is None else np.asarray(R, float)
+
+    def to_norm(P):
+        return work.to_normalized(np.asarray(P, float) @ Rm.T)
+
     pos = {n: p for n, p in zip(gt.all_names, gt.all_joints)}
     J = np.zeros((skel.n_joints, 3))
     mask = np.zeros(skel.n_joints, bool)
+    mapped: dict[int, str] = {}
     for i, jn in enumerate(skel.names):
         g = gt.correspondence.get(jn)
         if g is not None and g in pos:
-            J[i], mask[i] = pos[g], True
-    J = mesh.to_normalized(J)
-    R = gt.input_rotation
-    if R is not None:  # face the template's +z: rotate about the box centre, renormalize
-        c = 0.5 * (mesh.vertices.min(0) + mesh.vertices.max(0))
-        mesh = mesh_from_arrays((mesh.vertices - c) @ R.T + c, mesh.faces, source=str(gt.mesh_path))
-        J = mesh.to_normalized((J - c) @ R.T + c)
-    if not mask[list(red.c_to_f)].all():
-        raise ConfigError(f"rigged {name!r}: a reduced joint has no ground-truth correspondence")
-    key = ("rigged", name, corpus)
-    return _make(name, "rigged", key, gt.template, discretize(mesh), J, mask, info={"rotated": R is not None})
+            J[i], mask[i], mapped[i] = to_norm(pos[g]), True, g
+    target = np.zeros((red.n_joints, 3))
+    conv = {}
+    for c, f in enumerate(red.c_to_f):
+        is_leaf = f not in list(skel.parents)
+        a = f if f in mapped or not is_leaf else int(skel.parents[f])  # an end without a toe joint: the ankle
+        if a not in mapped:
+            raise ConfigError(f"rigged {name!r}: reduced joint {skel.names[f]!r} has no ground-truth joint")
+        if not is_leaf:
+            target[c] = J[f]
+            continue
+        cen = _subtree_skin_centroid(gt, mapped[a])
+        target[c] = J[a] if cen is None else to_norm(cen)
+        conv[skel.names[f]] = ("skin centroid of " if cen is not None else "") + mapped[a]
+    key = ("rigged", name, corpus, label)
+    info = {"rotated": R is not None, "family": family(name), "gt": gt, "mesh": work,
+            "rotation": R, "end_targets": conv}  # fmt: skip
+    ex = _make(name, "rigged", key, gt.template, discretize(work), J, mask, target=target, info=info)
+    info["nearest"] = ex.good
+    info["label"] = "nearest"
+    if label == "completed":
+        good, info["label"] = _complete(ex.graph, skel, red, target, ex.good)
+        ex = replace(ex, good=good)
+    return ex
 
 
 @float64
-def rigged_example(name: str, shared: str | Path | None = None) -> Example:
-    """A rigged dev model (:func:`rigjax.evaluate.load_ground_truth`): its template joints through
-    the correspondence; a model with an ``[input_rotation]`` is rotated to face +z first.
-    ``shared``: the shared data root (default ``$RIGJAX_SHARED``)."""
-    _dev("rigged", [name])
-    return _rigged(name, str(rigged_corpus(shared)))
+def rigged_example(name: str, shared: str | Path | None = None, label: str = "nearest") -> Example:
+    """A dev artist rig as a learning example (:func:`rigjax.evaluate.load_ground_truth`).
+
+    Dev only: the dev models of ``rigged/`` (``configs/splits.toml``) and the models of ``rigged_more/``
+    (``corpus = "rigged_more"`` in their correspondence, with a template); anything else (``rigged_test/``,
+    the test models of ``rigged/``) is a ConfigError. ``shared``: the shared data root (default
+    ``$RIGJAX_SHARED``).
+
+    The character is put in the pipeline's frame (the correspondence's ``[input_rotation]``, then the same
+    normalisation as :func:`rigjax.rig`; normalized units). Its artist skeleton is mapped onto the template
+    through ``configs/correspondence/<name>.toml``:
+
+    * refinement target ``gt_joints`` (J, 3): each mapped template joint at its artist joint;
+      ``gt_mask`` is False for unmapped ones (a rig without toe joints has no ``lfoot``), which no loss
+      sees.
+    * discrete label ``good`` (C,): for each reduced joint, the candidate sphere nearest ``target`` (C, 3).
+      Inner reduced joints (``hips``, ``shoulders``) target their artist joint. Artists put the ends at
+      a different place than the template: the head joint at the skull base (the template's head is a
+      fat joint near the head's centre), the hand joint at the wrist and the foot at the ankle or ball
+      (the template's are leaves at the extremity spheres). So an end targets the centroid of the skin
+      its artist joint's subtree carries (dominant weight: the head's, hand's, foot's or tail's middle);
+      an end without an artist joint (no toe joint) uses its nearest mapped ancestor's (the ankle:
+      the whole foot). ``info["end_targets"]`` says what each end targeted.
+    * ``label = "completed"``: artists also put the inner joints where the template does not (a
+      quadruped's hips and shoulders at spine joints a sixth of its size from the torso's fattest
+      spheres, where the template's fat joints go), and the nearest-sphere label then costs more
+      under any non-negative weights than the search's own answer in every basis but ``foot``
+      (measured on quaternius_horse, cesium_man): nothing to learn from. The completed label keeps
+      the ends at their nearest candidate spheres and puts each inner joint at the candidate within
+      INNER_RADIUS of its artist joint with the lowest uniform-weight penalty (enumerated; no paper
+      weights involved; the label stays in the search's candidate sets); ``info["nearest"]``
+      keeps the nearest-sphere label, ``info["label"]`` says which one ``good`` is.
+
+    ``info`` also holds ``family`` (:func:`family`), ``gt`` (the GroundTruth), ``mesh`` (the normalized
+    mesh in the pipeline's frame) and ``rotation`` (for end checks in the mesh's own frame).
+    """
+    corpus = _rigged_corpus_name(name)
+    if label not in LABELS:
+        raise ConfigError(f"rigged label must be one of {', '.join(LABELS)}, got {label!r}")
+    return _rigged(name, str(rigged_corpus(shared, name=corpus)), label)
 
 
 @float64
 def build_examples(data: dict, progress: bool = False, shared: str | Path | None = None) -> list[Example]:
     """Examples from a ``[data]``-like table: ``sources`` (procedural, reference, rigged),
     ``biped_seeds``, ``quadruped_seeds``, ``variation``, ``reference`` (names; empty = every dev
-    reference), ``reference_graph``, ``rigged`` (dev model names). ``shared``: the shared data
+    reference), ``reference_graph``, ``rigged`` (dev artist rig names, or ``"dev"``: every one of
+    :func:`dev_rigged_models`), ``rigged_label`` (``nearest`` | ``completed``, see
+    :func:`rigged_example`). ``shared``: the shared data
     root for reference and rigged examples (default ``$RIGJAX_SHARED``)."""
     todo = []
     for s in data.get("sources", ["procedural"]):
@@ -213,7 +371,9 @@ def build_examples(data: dict, progress: bool = False, shared: str | Path | None
             names = data.get("reference") or splits()["dev"]["reference"]
             todo += [(reference_example, (n, data.get("reference_graph", "ours"), shared)) for n in names]
         elif s == "rigged":
-            todo += [(rigged_example, (n, shared)) for n in data.get("rigged", [])]
+            names = data.get("rigged", [])
+            names = dev_rigged_models() if names == "dev" else names
+            todo += [(rigged_example, (n, shared, data.get("rigged_label", "nearest"))) for n in names]
         else:
             raise ConfigError(f"unknown data source {s!r} (procedural, reference, rigged)")
     return [fn(*args) for fn, args in progress_bar(todo, progress, desc="examples", unit="mesh")]
