@@ -190,7 +190,8 @@ def _cmd_learn(args) -> int:
     _start()
     from .learn import run_learn
 
-    run_learn(args.what, config=args.config, out=args.out)
+    run_learn(args.what, config=args.config, out=args.out, jobs=1 if args.jobs is None else args.jobs,
+              scheduler=args.scheduler)
     return 0
 
 
@@ -273,6 +274,10 @@ def build_parser() -> argparse.ArgumentParser:
     lrn.add_argument("what", choices=["discrete", "refine"])
     lrn.add_argument("--config", required=True, help="configs/learn/*.toml")
     lrn.add_argument("--out", help="weights TOML to write")
+    lrn.add_argument("--jobs", type=_positive_int, default=None, metavar="N",
+                     help="worker processes building the examples (default 1: in this process)")
+    lrn.add_argument("--scheduler", metavar="ADDRESS",
+                     help="build the examples on a Dask cluster (tcp://host:8786, or local:N)")
     lrn.set_defaults(func=_cmd_learn)
     return p
 

@@ -548,3 +548,19 @@ def test_completed_label_stays_in_the_search_space():
     assert pen <= score_embedding(ex.graph, ex.reduced, ex.good, uni)[0] + 1e-12
     with pytest.raises(ConfigError, match="label"):
         learn.rigged_example("quaternius_men_farmer", shared.parent.parent.parent, label="median")
+
+
+def test_examples_built_on_worker_processes_equal_the_in_process_ones(monkeypatch):
+    """``build_examples(jobs=2)`` (the batch runner, issue 14) gives the same examples, in order."""
+    data = {"sources": ["procedural"], "biped_seeds": [1], "quadruped_seeds": [2], "variation": 0.15}
+    here = learn.build_examples(data, jobs=1)
+    calls = []
+    run = learn_data.run_tasks
+    monkeypatch.setattr(learn_data, "run_tasks", lambda *a, **k: calls.append(k) or run(*a, **k))
+    there = learn.build_examples(data, jobs=2)
+    assert calls and calls[0]["jobs"] == 2  # the pool ran them
+    assert [e.name for e in there] == [e.name for e in here] == ["biped-1", "quadruped-2"]
+    for a, b in zip(here, there):
+        np.testing.assert_array_equal(a.good, b.good)
+        np.testing.assert_allclose(a.target, b.target, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a.graph.centres, b.graph.centres, rtol=0, atol=1e-12)

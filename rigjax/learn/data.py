@@ -23,6 +23,7 @@ import numpy as np
 
 from .._config import packaged, read_toml, splits
 from .._x64 import float64
+from ..batch import run_tasks
 from ..errors import ConfigError
 from ..evaluate import correspondence_config, load_ground_truth, rigged_corpus, shared_root
 from ..graph import graph_from_edges
@@ -354,13 +355,23 @@ def rigged_example(name: str, shared: str | Path | None = None, label: str = "ne
 
 
 @float64
-def build_examples(data: dict, progress: bool = False, shared: str | Path | None = None) -> list[Example]:
+def _example_task(task) -> Example:
+    """One example (a picklable task ``(function name, args)`` for :func:`rigjax.batch.run_tasks`)."""
+    name, args = task
+    return _MAKERS[name](*args)
+
+
+def build_examples(data: dict, progress: bool = False, shared: str | Path | None = None, *,
+                   jobs: int | None = 1, scheduler=None) -> list[Example]:
     """Examples from a ``[data]``-like table: ``sources`` (procedural, reference, rigged),
     ``biped_seeds``, ``quadruped_seeds``, ``variation``, ``reference`` (names; empty = every dev
     reference), ``reference_graph``, ``rigged`` (dev artist rig names, or ``"dev"``: every one of
     :func:`dev_rigged_models`), ``rigged_label`` (``nearest`` | ``completed``, see
     :func:`rigged_example`). ``shared``: the shared data
-    root for reference and rigged examples (default ``$RIGJAX_SHARED``)."""
+    root for reference and rigged examples (default ``$RIGJAX_SHARED``). ``jobs`` / ``scheduler``:
+    build the examples on worker processes or a Dask cluster (:func:`rigjax.batch.run_tasks`;
+    default 1: here, in order, with the in-process example cache). The order is kept; an example
+    that fails on a worker raises ConfigError naming it."""
     todo = []
     for s in data.get("sources", ["procedural"]):
         if s == "procedural":
@@ -376,7 +387,21 @@ def build_examples(data: dict, progress: bool = False, shared: str | Path | None
             todo += [(rigged_example, (n, shared, data.get("rigged_label", "nearest"))) for n in names]
         else:
             raise ConfigError(f"unknown data source {s!r} (procedural, reference, rigged)")
-    return [fn(*args) for fn, args in progress_bar(todo, progress, desc="examples", unit="mesh")]
+    if scheduler is None and ((jobs is not None and int(jobs) <= 1) or len(todo) <= 1):
+        return [fn(*args) for fn, args in progress_bar(todo, progress, desc="examples", unit="mesh")]
+    tasks = [(fn.__name__, args) for fn, args in todo]
+    out: list[Any] = [None] * len(tasks)
+    bar = progress_bar(range(len(tasks)), progress, desc="examples", unit="mesh")
+    results = run_tasks(_example_task, tasks, jobs=jobs, scheduler=scheduler)
+    for (i, res), _ in zip(results, bar):
+        if not isinstance(res, Example):
+            why = getattr(res, "message", res)
+            raise ConfigError(f"learn: example {tasks[i][0]}{tasks[i][1][:2]} failed: {why}")
+        out[i] = res
+    return out
+
+
+_MAKERS = {f.__name__: f for f in (procedural_example, reference_example, rigged_example)}
 
 
 def clear_examples() -> None:

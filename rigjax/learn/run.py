@@ -252,6 +252,8 @@ def run_learn(
     overrides: dict | None = None,
     progress: bool = True,
     shared: str | Path | None = None,
+    jobs: int | None = 1,
+    scheduler=None,
 ) -> LearnResult:
     """``rigjax learn discrete|refine``: learn, write the weights TOML, report on stderr.
 
@@ -262,7 +264,8 @@ def run_learn(
     variant : a section of the config merged over it (``"small"``). overrides : nested dict merged
         last. progress : tqdm bars and the tables on stderr. shared : the shared data root for
         reference and rigged examples (default ``[data] shared``, ``$RIGJAX_SHARED``, else
-        ``../shared`` of the working directory: a development checkout).
+        ``../shared`` of the working directory: a development checkout). jobs / scheduler: build
+        the examples on worker processes or a Dask cluster (:func:`rigjax.batch.run_tasks`).
 
     Returns the :class:`LearnResult`; ``extra["comparison"]`` holds the dev evaluation
     (``[eval] enabled``): uniform / paper / learned (discrete) or paper / learned (refine).
@@ -277,7 +280,7 @@ def run_learn(
     rparams = refine_params(cfg)
     w0 = initial_weights(cfg, what)
     root = shared_root(shared if shared is not None else data.get("shared"), dev_fallback=True)
-    examples = build_examples(data, progress, shared=root)
+    examples = build_examples(data, progress, shared=root, jobs=jobs, scheduler=scheduler)
     if what == "discrete":
         res = learn_discrete(examples, settings, weights0=w0, progress=progress)
     else:
@@ -293,7 +296,8 @@ def run_learn(
     if ev.get("enabled", True):
         extra = []
         if ev.get("data"):
-            extra = build_examples(_merge(data, ev["data"]), progress, shared=root)
+            extra = build_examples(_merge(data, ev["data"]), progress, shared=root, jobs=jobs,
+                                   scheduler=scheduler)
         names = {e.name for e in examples}
         evs = examples + [e for e in extra if e.name not in names]
         if what == "discrete":
