@@ -33,6 +33,9 @@ from .geometry import next_pow2
 from .params import FieldParams, default_options
 
 _BITS = np.array([1, 2, 4], dtype=np.int64)
+#: Fewest padded octree nodes: the next power of two above twice the largest dev-blob octree (45k
+#: nodes, 13k-vertex meshes), so meshes of that class share one shape and compile the lookups once.
+NODE_BUCKET = 1 << 17
 #: (8, 3) corner offsets in octant order.
 _CORNERS = ((np.arange(8)[:, None] >> np.arange(3)) & 1).astype(np.int64)
 #: (27, 3) the 3x3x3 lattice of a cell in half-cell units; index a + 3b + 9c.
@@ -428,7 +431,7 @@ def build_distance_field(
     corners = np.concatenate(corner_vals)
     n_nodes = len(size)
     n_leaves = int((child < 0).sum())
-    pad = next_pow2(n_nodes, minimum=1024) - n_nodes
+    pad = next_pow2(n_nodes, minimum=NODE_BUCKET) - n_nodes
     lo = np.concatenate([lo, np.zeros((pad, 3))])
     size = np.concatenate([size, np.ones(pad)])
     child = np.concatenate([child, np.full(pad, -1, dtype=np.int64)])

@@ -30,11 +30,9 @@ from urllib.parse import unquote
 import igl
 import numpy as np
 import scipy.sparse as sp
-import trimesh
 from PIL import Image
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
-from trimesh.util import unique_name
 
 from .errors import MeshError
 from .params import NormalizeParams, default_options
@@ -42,6 +40,14 @@ from .params import NormalizeParams, default_options
 SUPPORTED_SUFFIXES = (".obj", ".off", ".ply", ".stl", ".glb", ".gltf")
 # Bounding-box diagonals outside this range cannot be prepared in float64 (squared areas over/underflow).
 _MIN_SIZE, _MAX_SIZE = 1e-50, 1e50
+
+
+def _trimesh():
+    """The trimesh module, imported on first use: only non-OBJ files need it, and importing it costs
+    a ``rigjax rig`` of an OBJ 0.3-0.7 s (trimesh.voxel and friends)."""
+    import trimesh  # here, not at the top: see the docstring
+
+    return trimesh
 
 
 @dataclass(frozen=True, eq=False)
@@ -172,7 +178,7 @@ class Mesh:
     def to_trimesh(self, input_coordinates: bool = False):
         """A ``trimesh.Trimesh`` of this mesh (normalized, or input coordinates), not processed."""
         V = self.input_vertices if input_coordinates else self.vertices
-        return trimesh.Trimesh(vertices=V.copy(), faces=self.faces.copy(), process=False)
+        return _trimesh().Trimesh(vertices=V.copy(), faces=self.faces.copy(), process=False)
 
 
 # --------------------------------------------------------------------------------------------- reading
@@ -365,7 +371,7 @@ def _gltf_placements(path: Path) -> tuple[dict[int, np.ndarray], dict[str, int]]
     frames: dict[str, int] = {}
     counts: dict[str | None, int] = {}
     for i, n in enumerate(nodes):
-        frames[unique_name(n.get("name", str(i)), frames, counts=counts)] = i
+        frames[_trimesh().util.unique_name(n.get("name", str(i)), frames, counts=counts)] = i
     if not skins:
         return {}, frames
     parent = {c: i for i, n in enumerate(nodes) for c in n.get("children", [])}
@@ -476,7 +482,7 @@ def _merge_scene(scene, path: Path, diag: dict[str, Any], look: list | None = No
     for node in scene.graph.nodes_geometry:
         T, geom_name = scene.graph[node]
         geom = scene.geometry.get(geom_name)
-        if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
+        if not isinstance(geom, _trimesh().Trimesh) or len(geom.faces) == 0:
             n_other += 1
             continue
         gltf_node = frames.get(node, frames.get(parents.get(node)))
@@ -599,7 +605,7 @@ def _gltf_appearance(path: Path, parts: list, F: np.ndarray) -> Appearance | Non
     counts: dict[str | None, int] = {}
     for mi, m in enumerate(doc.get("meshes", [])):  # trimesh's geometry names, replayed
         for pi, prim in enumerate(m.get("primitives", [])):
-            name = unique_name(m.get("name", "GLTF"), prim_of, counts=counts)
+            name = _trimesh().util.unique_name(m.get("name", "GLTF"), prim_of, counts=counts)
             if prim.get("mode", 4) in (0, 1, 4, 5):
                 prim_of[name] = (mi, pi)
     looks = _Looks()
@@ -839,6 +845,7 @@ def _read(path: Path, look: list | None = None) -> tuple[np.ndarray, np.ndarray,
 
     diag: dict[str, Any] = {}
     try:
+        trimesh = _trimesh()
         loaded = trimesh.load(str(path), file_type=suffix[1:], process=False, maintain_order=True)
     except Exception as e:  # trimesh raises many types for corrupt files
         msg = " ".join(str(e).split())[:120]

@@ -48,8 +48,12 @@ from .params import EmbeddingParams, default_options
 BASIS_NAMES = ("dist", "global_dot", "sym", "double", "foot", "dup", "dot", "extrem", "disjoint")
 #: Padded distance standing for "no path" (finite, so masked arithmetic never makes NaN).
 BIG = 1e9
-#: Binary-lifting levels stored at least (paths of up to 2^6 - 1 hops need no other shape).
-LIFT_LEVELS = 6
+#: Binary-lifting levels stored at least (paths of up to 2^8 - 1 hops need no other shape; the
+#: lifting loop runs only the levels a graph needs, so unused ones cost memory, not time).
+LIFT_LEVELS = 8
+#: Fewest padded spheres: the next power of two above twice the most spheres of a dev blob (389), so
+#: 13k-vertex meshes share one shape and a new mesh compiles no kernel.
+SPHERE_BUCKET = 1024
 #: Path-walk steps per while-loop iteration (XLA CPU while loops cost ~10 us per iteration).
 _UNROLL = 4
 
@@ -125,9 +129,10 @@ def default_weights() -> np.ndarray:
 
 @float64
 def graph_arrays(graph, n_pad: int | None = None, d_pad: int | None = None) -> GraphArrays:
-    """Pad a :class:`rigjax.graph.Graph` to ``n_pad`` spheres (default the next power of two, at least 32)."""
+    """Pad a :class:`rigjax.graph.Graph` to ``n_pad`` spheres (default the next power of two, at least
+    :data:`SPHERE_BUCKET`)."""
     n = graph.n
-    N = n_pad or next_pow2(n, 32)
+    N = n_pad or next_pow2(n, SPHERE_BUCKET)
     # ExtremPF only looks at neighbours o of i with r_i <= 2 r_o: keep just those.
     E = np.asarray(graph.edges, dtype=np.int64).reshape(-1, 2)
     src = np.concatenate([E[:, 0], E[:, 1]])
@@ -145,6 +150,35 @@ def graph_arrays(graph, n_pad: int | None = None, d_pad: int | None = None) -> G
     centres[:n] = graph.centres
     radii = np.zeros(N)
     radii[:n] = graph.radii
+    dist, pred, anc, levels = _path_arrays(graph, N)
+    vec = graph.centres[dst] - graph.centres[src]
+    ln = np.linalg.norm(vec, axis=1)
+    nbr_dir = np.zeros((N, D, 3))
+    nbr_len = np.zeros((N, D))
+    nbr_big = np.zeros((N, D), dtype=bool)
+    nbr_dir[src, slot] = vec / np.where(ln > 0, ln, 1.0)[:, None]
+    nbr_len[src, slot] = ln
+    nbr_big[src, slot] = True
+    foot_base = float(graph.centres[:, 1].min()) if n else 0.0
+    arrays = GraphArrays(
+        centres, radii, dist, pred, anc, levels, nbr_dir, nbr_len, nbr_big, np.float64(foot_base)
+    )
+    return jax.device_put(arrays)
+
+
+#: The last graph's padded path arrays on the device, keyed by the identity of the graph's
+#: ``dist``/``predecessors`` (kept referenced): the orientation search and the frame check rotate one
+#: graph many times (``dataclasses.replace`` of the centres only), and at ``SPHERE_BUCKET`` padding
+#: rebuilding these (N, N) arrays costs ~60 ms a frame.
+_PATHS: list[tuple] = []
+
+
+def _path_arrays(graph, N: int):
+    """(dist (N, N), pred (N, N) int32, anc (L, N, N) int16, levels () int32) of ``graph`` padded to N."""
+    for d, p, n_pad, arrays in _PATHS:
+        if d is graph.dist and p is graph.predecessors and n_pad == N:
+            return arrays
+    n = graph.n
     dist = np.full((N, N), BIG)
     dist[:n, :n] = np.where(np.isfinite(graph.dist), graph.dist, BIG)
     pred = np.tile(np.arange(N, dtype=np.int32)[:, None], (1, N))  # pred[p, v] = p by default
@@ -165,19 +199,9 @@ def graph_arrays(graph, n_pad: int | None = None, d_pad: int | None = None) -> G
     anc[:] = np.arange(N, dtype=np.int16)[:, None]  # saturated: every ancestor is the row's root
     for k, a in enumerate(used):
         anc[k, :n, :n] = a
-    vec = graph.centres[dst] - graph.centres[src]
-    ln = np.linalg.norm(vec, axis=1)
-    nbr_dir = np.zeros((N, D, 3))
-    nbr_len = np.zeros((N, D))
-    nbr_big = np.zeros((N, D), dtype=bool)
-    nbr_dir[src, slot] = vec / np.where(ln > 0, ln, 1.0)[:, None]
-    nbr_len[src, slot] = ln
-    nbr_big[src, slot] = True
-    foot_base = float(graph.centres[:, 1].min()) if n else 0.0
-    arrays = GraphArrays(
-        centres, radii, dist, pred, anc, np.int32(levels), nbr_dir, nbr_len, nbr_big, np.float64(foot_base)
-    )
-    return jax.device_put(arrays)
+    arrays = jax.device_put((dist, pred, anc, np.int32(levels)))
+    _PATHS[:] = [(graph.dist, graph.predecessors, N, arrays)]  # one: ~30 MB at N = 1024
+    return arrays
 
 
 def chain_top_down(reduced, c: int) -> tuple[int, ...]:
