@@ -60,7 +60,7 @@ ENDS = {
     "human": ["head", "lhand", "rhand", ("lfoot", "lankle"), ("rfoot", "rankle")],
     "quadruped": ["head", "lffoot", "rffoot", "lhfoot", "rhfoot"],
 }
-SPLIT_CORPORA = {"dev": ("rigged_more",), "test": ("rigged_test",)}
+SPLIT_CORPORA = {k: tuple(splits()[k].get("corpora", ())) for k in ("dev", "test")}  # configs/splits.toml
 MR = "modelsresource/"
 
 

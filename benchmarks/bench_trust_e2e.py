@@ -73,7 +73,7 @@ from rigjax.skeleton import load_skeleton, reduce_skeleton
 
 ROOT = Path(__file__).resolve().parent.parent
 CORPUS = ROOT.parent / "shared" / "corpus"
-EXTRA = {"dev": "rigged_more", "test": "rigged_test"}
+EXTRA = {k: splits()[k]["corpora"][0] for k in ("dev", "test")}  # the artist-rig corpus (configs/splits.toml)
 HUMAN_ENDS = ("head", "lhand", "rhand", "lfoot", "rfoot")
 FOUR_ENDS = ("head", "lffoot", "rffoot", "lhfoot", "rhfoot")
 LIKE_TOL, RIGHT_TOL, DIFFER_TOL = 0.05, 0.10, 0.10  # fractions of the bbox diagonal
