@@ -28,8 +28,8 @@ from rigjax._x64 import float64
 from rigjax.mesh import load_mesh, mesh_from_arrays
 from rigjax.orient import _rescue_dead, _screen, rotate_points, yaw
 from rigjax.params import default_options
-from rigjax.pipeline import _discretize
 from rigjax.skeleton import load_skeleton, reduce_skeleton
+from rigjax.spheres import discretize
 
 ENDS = {"human": ("head", "lhand", "rhand", "lfoot", "rfoot"),
         "quadruped": ("head", "lffoot", "rffoot", "lhfoot", "rhfoot")}
@@ -38,18 +38,11 @@ THETAS = range(-20, 21, 5)
 MARGINS = (0.0, 0.02, 0.05, 0.1, 0.2, 0.3, 1.0 - 1e-9)
 
 
-class _Stages:
-    timings: dict = {}
-
-    def run(self, name, f, *a, **k):
-        return f(*a, **k)
-
-
 @float64
 def landscape(path, fam, R, opts) -> dict:
     m0 = load_mesh(path, params=opts.normalize)
     m = mesh_from_arrays(m0.input_vertices @ R.T, m0.faces, source=str(path), params=opts.normalize)
-    disc = _discretize(m, opts, _Stages())
+    disc = discretize(m, field=opts.field, medial=opts.medial, spheres=opts.spheres)
     red = reduce_skeleton(load_skeleton("human" if fam == "human" else "quadruped", params=opts.skeleton))
     w = np.asarray(opts.weights.discrete)
     rows = {}

@@ -320,10 +320,9 @@ def orient(graph, reduced, vertices, weights=None, *, hints=None, params: Orient
     if k and not pair_pen[k] < (1.0 - params.yaw_margin) * pair_pen[0]:
         k = 0
     sides = list(pairs[k])
-    if any(f.embedding is None for f in sides):  # the partner is needed for the front/back cues
-        for f in sides:
-            if f.embedding is None and not f.rescued:
-                _rescue(f, reduced, weights, params, embed_params)
+    for f in sides:  # both sides are needed for the front/back cues
+        if f.embedding is None and not f.rescued:
+            _rescue(f, reduced, weights, params, embed_params)
     angles = (0.0, 180.0, *params.yaw_degrees, *(180.0 + a for a in params.yaw_degrees))
     family = [yaw(a) @ Q0 for a in angles]
     cueset = cue_set(names, params)

@@ -484,6 +484,11 @@ def _family(name: str) -> str:
     return "human" if name == "human" else "four-legged"
 
 
+def _penalties(found: dict) -> dict[str, float]:
+    """{template: its screening penalty (inf when nothing fitted)}."""
+    return {k: (np.inf if v is None else float(v.penalty)) for k, v in found.items()}
+
+
 def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints, stages, report):
     """Find the frame (unless given) and the template (if ``auto``) on one discretization of the
     mesh as given. Returns (skeleton, R or None, the rotated mesh and its discretization when
@@ -509,8 +514,7 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
                 if auto_template and v in names and k in names}
     for t in [t for t in templates if t.name not in variants] + [t for t in templates if t.name in variants]:
         if t.name in variants:
-            pens = {k: (np.inf if v is None else float(v.penalty)) for k, v in found.items()}
-            ranked = rank_templates(pens, opts.template)
+            ranked = rank_templates(_penalties(found), opts.template)
             if not np.isfinite(ranked[0]["penalty"]) or ranked[0]["template"] != variants[t.name]:
                 continue
         red = reduce_skeleton(t)
@@ -527,7 +531,7 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
                 )
         except EmbeddingError:
             found[t.name] = None
-    pens = {k: (np.inf if v is None else float(v.penalty)) for k, v in found.items()}
+    pens = _penalties(found)
     if not any(np.isfinite(list(pens.values()))):
         # The screening beam found nothing anywhere: the frame as given, with the full search (its
         # exact branch and bound finds embeddings a width-16 beam misses on many-part characters).
