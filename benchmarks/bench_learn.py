@@ -38,11 +38,11 @@ import time
 from pathlib import Path
 
 import numpy as np
-from bench_real import end_errors
 
 from rigjax import learn
 from rigjax._config import packaged, splits
 from rigjax.errors import EmbeddingError
+from rigjax.evaluate import end_errors
 from rigjax.learn.data import dev_rigged_models, family
 from rigjax.params import default_options, load_options
 from rigjax.search import discrete_embed

@@ -42,7 +42,9 @@ from rigjax._cache import enable_compilation_cache
 from rigjax._config import packaged, read_toml, splits
 from rigjax.errors import RigError
 from rigjax.evaluate import (
+    END_JOINTS,
     TEMPLATE_OF_CLASS,
+    end_errors,
     evaluate_rig,
     load_auto_ground_truth,
     load_ground_truth,
@@ -50,16 +52,10 @@ from rigjax.evaluate import (
     modelsresource_cases,
     sources_table,
 )
-from rigjax.geometry import point_segment_distances
 
 ROOT = Path(__file__).resolve().parent.parent
 SHARED = ROOT.parent / "shared"
 
-#: Template joints checked for "right" (a tuple is a preference order: first mapped one is used).
-ENDS = {
-    "human": ["head", "lhand", "rhand", ("lfoot", "lankle"), ("rfoot", "rankle")],
-    "quadruped": ["head", "lffoot", "rffoot", "lhfoot", "rhfoot"],
-}
 SPLIT_CORPORA = {k: tuple(splits()[k].get("corpora", ())) for k in ("dev", "test")}  # configs/splits.toml
 MR = "modelsresource/"
 
@@ -82,9 +78,9 @@ def split_models(split: str, with_rigged_test: bool = False) -> list[str]:
             out.append(path.stem)
     if split == "test":
         table = sources_table(SHARED / "corpus" / "rigged_test")
-        out += sorted(m for m, row in table.items() if TEMPLATE_OF_CLASS.get(row["class"]) in ENDS)
+        out += sorted(m for m, row in table.items() if TEMPLATE_OF_CLASS.get(row["class"]) in END_JOINTS)
         for c in modelsresource_cases(SHARED / "corpus" / "modelsresource"):
-            if c.get("template") in ENDS and c.get("gt_skeleton"):
+            if c.get("template") in END_JOINTS and c.get("gt_skeleton"):
                 out.append(MR + str(c["id"]))
     return out
 
@@ -97,50 +93,6 @@ def ground_truth(model: str):
     if cfg_path.exists():
         return load_ground_truth(model, SHARED / "corpus" / read_toml(cfg_path).get("corpus", "rigged"))
     return load_auto_ground_truth(model, SHARED / "corpus" / "rigged_test")
-
-
-def _subtree_segments(gt, name: str) -> tuple[np.ndarray, np.ndarray]:
-    """(K, 3) A, (K, 3) B: the mapped joint as a point, every bone of its subtree (all joints), and
-    the segment from the joint to the centroid of the skin its subtree carries (dominant weight)."""
-    names = list(gt.all_names)
-    parents = [int(p) for p in gt.all_parents]
-    i = names.index(name)
-    members, frontier = {i}, [i]
-    while frontier:
-        kids = [k for k, p in enumerate(parents) if p in frontier]
-        members.update(kids)
-        frontier = kids
-    P = gt.all_joints
-    A = [P[i]]
-    B = [P[i]]
-    for k in members:
-        if k != i and parents[k] in members:
-            A.append(P[parents[k]])
-            B.append(P[k])
-    cols = [c for c, n in enumerate(gt.names) if names.index(n) in members]
-    W = gt.weights
-    if cols and len(W) and gt.has_weights:
-        dom = np.argmax(W, axis=1)
-        carried = np.isin(dom, cols) & (W.sum(axis=1) > 0)
-        if carried.any():
-            A.append(P[i])
-            B.append(gt.vertices[carried].mean(axis=0))
-    return np.array(A), np.array(B)
-
-
-def end_errors(joints, names, gt, template: str) -> dict[str, float]:
-    """{template joint: distance in % of L to the mapped artist joint or a bone of its subtree}."""
-    idx = {n: k for k, n in enumerate(names)}
-    out = {}
-    for spec in ENDS[template]:
-        cands = spec if isinstance(spec, tuple) else (spec,)
-        t = next((c for c in cands if gt.correspondence.get(c)), None)
-        if t is None:
-            continue
-        A, B = _subtree_segments(gt, gt.correspondence[t])
-        d = point_segment_distances(np.asarray(joints[idx[t]])[None], A, B).min()
-        out[t] = float(100.0 * d / gt.L)
-    return out
 
 
 def verdict_text(report: dict) -> str:
@@ -215,15 +167,15 @@ def table(rows: list[dict], tol: float) -> str:
 def end_joints(gt) -> tuple[int, int]:
     """(mapped, checked): how many of the "right" check's end joints the correspondence maps."""
     n = sum(any(gt.correspondence.get(c) for c in (spec if isinstance(spec, tuple) else (spec,)))
-            for spec in ENDS[gt.template])
-    return n, len(ENDS[gt.template])
+            for spec in END_JOINTS[gt.template])
+    return n, len(END_JOINTS[gt.template])
 
 
 def check_maps(models: list[str]) -> int:
     """Load every model's ground truth; print only counts (models, mapped end joints), no names."""
     got = {m: ground_truth(m) for m in models}
     bad = 0
-    for t in ENDS:
+    for t in END_JOINTS:
         sel = {m: end_joints(g) for m, g in got.items() if g.template == t}
         full = sum(a == b for a, b in sel.values())
         bad += len(sel) - full
@@ -232,7 +184,7 @@ def check_maps(models: list[str]) -> int:
         for m, (a, b) in sel.items():
             if a < b:
                 print(f"    {m}: {a}/{b} end joints mapped")
-    other = [m for m, g in got.items() if g.template not in ENDS]
+    other = [m for m, g in got.items() if g.template not in END_JOINTS]
     if other:
         print(f"{len(other)} models without a template: {' '.join(other)}")
     return 1 if bad or other else 0

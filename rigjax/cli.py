@@ -223,7 +223,8 @@ def build_parser() -> argparse.ArgumentParser:
         "| a template .toml",
     )
     r.add_argument("--out", default="rigjax-out", help="output folder (default: rigjax-out)")
-    r.add_argument("--config", help="TOML with penalty weights and stage overrides")
+    r.add_argument("--config", help="TOML with penalty weights and stage overrides, or pinocchio2007 "
+                   "(the 2007 method: the paper's weights, no learned joint placement)")
     r.add_argument("--joints", help="skeleton.out with joint positions: skip embedding and refinement")
     r.add_argument(
         "--beam-width", type=_non_negative_int, default=None, help="discrete search beam (0 = exact search)"
@@ -270,10 +271,10 @@ def build_parser() -> argparse.ArgumentParser:
     _batch_flags(e, "the models")
     e.set_defaults(func=_cmd_eval)
 
-    lrn = sub.add_parser("learn", help="relearn penalty weights; writes a weights TOML")
-    lrn.add_argument("what", choices=["discrete", "refine"])
+    lrn = sub.add_parser("learn", help="relearn penalty weights (a weights TOML) or the joint placement")
+    lrn.add_argument("what", choices=["discrete", "refine", "placement"])
     lrn.add_argument("--config", required=True, help="configs/learn/*.toml")
-    lrn.add_argument("--out", help="weights TOML to write")
+    lrn.add_argument("--out", help="weights TOML to write (placement: a folder for <template>.toml)")
     lrn.add_argument("--jobs", type=_positive_int, default=None, metavar="N",
                      help="worker processes building the examples (default 1: in this process)")
     lrn.add_argument("--scheduler", metavar="ADDRESS",

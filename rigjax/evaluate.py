@@ -25,7 +25,7 @@ from . import batch, pipeline
 from ._config import packaged, read_toml, splits
 from .correspondence import auto_correspondence, frame_rotation
 from .errors import ConfigError, RigError
-from .geometry import axis_vector, rotation_about_axis
+from .geometry import axis_vector, point_segment_distances, rotation_about_axis
 from .metrics import (
     bone_carrier_distance,
     cd_b2b,
@@ -41,7 +41,8 @@ from .params import EvalParams, default_options, load_options
 __all__ = [
     "GroundTruth", "shared_root", "rigged_corpus", "correspondence_config", "load_ground_truth",
     "sources_table", "load_auto_ground_truth", "read_rignet_skeleton", "modelsresource_cases",
-    "load_modelsresource_case", "read_obj_vertices", "evaluate_rig", "format_table", "run_eval",
+    "load_modelsresource_case", "read_obj_vertices", "evaluate_rig", "end_errors", "END_JOINTS",
+    "format_table", "run_eval",
     # re-exported from rigjax.metrics
     "sample_bones", "cd_j2j", "cd_j2b", "cd_b2b", "mapped_joint_error", "filter_weights",
     "bone_carrier_distance", "skin_metrics",
@@ -507,6 +508,71 @@ def evaluate_rig(pred_joints, pred_parents, pred_names, pred_weights, gt: Ground
         res["skin"] = skin_metrics(*args, mode="pred2gt", **kw)
         res["skin_mutual"] = skin_metrics(*args, mode="mutual", **kw)
     return res
+
+
+#: Template joints checked for "right" (a tuple is a preference order: first mapped one is used).
+END_JOINTS = {
+    "human": ["head", "lhand", "rhand", ("lfoot", "lankle"), ("rfoot", "rankle")],
+    "quadruped": ["head", "lffoot", "rffoot", "lhfoot", "rhfoot"],
+}
+
+
+def _subtree_segments(gt, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """(K, 3) A, (K, 3) B: the mapped joint as a point, every bone of its subtree (all joints), and
+    the segment from the joint to the centroid of the skin its subtree carries (dominant weight)."""
+    names = list(gt.all_names)
+    parents = [int(p) for p in gt.all_parents]
+    i = names.index(name)
+    members, frontier = {i}, [i]
+    while frontier:
+        kids = [k for k, p in enumerate(parents) if p in frontier]
+        members.update(kids)
+        frontier = kids
+    P = gt.all_joints
+    A = [P[i]]
+    B = [P[i]]
+    for k in members:
+        if k != i and parents[k] in members:
+            A.append(P[parents[k]])
+            B.append(P[k])
+    cols = [c for c, n in enumerate(gt.names) if names.index(n) in members]
+    W = gt.weights
+    if cols and len(W) and gt.has_weights:
+        dom = np.argmax(W, axis=1)
+        carried = np.isin(dom, cols) & (W.sum(axis=1) > 0)
+        if carried.any():
+            A.append(P[i])
+            B.append(gt.vertices[carried].mean(axis=0))
+    return np.array(A), np.array(B)
+
+
+def end_errors(joints, names, gt: GroundTruth, template: str) -> dict[str, float]:
+    """The end joints of a rig against the artist's (what "rigged right" judges).
+
+    Parameters
+    ----------
+    joints : (J, 3) predicted joints in the ground truth's frame; names : their J template names.
+    gt : the ground truth; template : ``"human"`` or ``"quadruped"`` (:data:`END_JOINTS`).
+
+    Returns
+    -------
+    ``{template joint: % of L}``: the distance of each mapped end joint to the artist's joint, a bone of
+    its subtree, or the segment from it to the centroid of the skin the subtree carries (the template's
+    hand and foot are leaves at the extremity and its head a fat joint near the head's centre, where
+    artists put wrist, ankle and skull base). A rig is right when every value is within tolerance
+    (10 % in the benchmarks).
+    """
+    idx = {n: k for k, n in enumerate(names)}
+    out = {}
+    for spec in END_JOINTS[template]:
+        cands = spec if isinstance(spec, tuple) else (spec,)
+        t = next((c for c in cands if gt.correspondence.get(c)), None)
+        if t is None:
+            continue
+        A, B = _subtree_segments(gt, gt.correspondence[t])
+        d = point_segment_distances(np.asarray(joints[idx[t]])[None], A, B).min()
+        out[t] = float(100.0 * d / gt.L)
+    return out
 
 
 def _fmt(x, spec="6.2f"):

@@ -34,7 +34,7 @@ __all__ = [
     "NormalizeParams", "SkeletonParams", "FieldParams", "MedialParams", "SpheresParams",
     "EmbeddingParams", "RefineParams", "SkinParams", "ProceduralParams", "MotionParams",
     "EvalParams", "GltfParams", "PreviewParams", "DemoParams", "OrientParams", "TemplateParams",
-    "VerdictParams", "Weights", "Options",
+    "VerdictParams", "PlacementParams", "Weights", "Options",
     "default_options", "load_options", "DISCRETE_NAMES", "REFINE_NAMES",
 ]
 
@@ -313,6 +313,17 @@ class VerdictParams:
 
 
 @dataclass(frozen=True)
+class PlacementParams:
+    """Learned joint placement after refinement (:mod:`rigjax.placement`; not in the original).
+    ``tables``: template name -> a placement TOML of one's own (default: the packaged
+    ``configs/placement/<template>.toml``)."""
+
+    enabled: bool = _c()
+    inside_steps: int = _c(ge=0, le=30)
+    tables: FrozenMap = _c(values="str")
+
+
+@dataclass(frozen=True)
 class Weights:
     """Penalty weights: ``discrete`` (9,) in :data:`DISCRETE_NAMES` order, ``refine`` (4,) in
     :data:`REFINE_NAMES` order; finite and non-negative."""
@@ -327,6 +338,7 @@ _STAGES: dict[str, type] = {
     "refine": RefineParams, "skin": SkinParams, "procedural": ProceduralParams,
     "motion": MotionParams, "eval": EvalParams, "gltf": GltfParams, "preview": PreviewParams,
     "demo": DemoParams, "orient": OrientParams, "template": TemplateParams, "verdict": VerdictParams,
+    "placement": PlacementParams,
 }
 
 
@@ -351,6 +363,7 @@ class Options:
     orient: OrientParams
     template: TemplateParams
     verdict: VerdictParams
+    placement: PlacementParams
     weights: Weights
     source: str = "defaults"
 
@@ -522,12 +535,17 @@ def load_options(path: str | Path | None = None, base: Options | None = None) ->
     """The defaults (or ``base``) updated by a user TOML.
 
     The file may hold ``[discrete] weights = [9 numbers]``, ``[refine] weights = [4 numbers]``
-    and any section of ``stages.toml`` with some of its keys. ``path=None`` gives the base.
+    and any section of ``stages.toml`` with some of its keys. ``path=None`` gives the base; a bare
+    name of ``configs/penalties/`` (``"pinocchio2007"``: the paper's weights and no learned joint
+    placement, the 2007 method) loads that packaged file.
     Raises :class:`ConfigError` naming the file and the key for anything unknown or out of range.
     """
     base = default_options() if base is None else base
     if path is None:
         return base
+    named = packaged("penalties", f"{path}.toml")
+    if isinstance(path, str) and not Path(path).exists() and named.is_file():
+        path = named  # a packaged configuration by name: "pinocchio2007" (the 2007 method), "learned_dev"
     return _parse(read_toml(path), str(path), base)
 
 

@@ -12,7 +12,7 @@ import pytest
 from conftest import SHARED, require_shared
 
 from rigjax._config import packaged
-from rigjax.evaluate import load_ground_truth, rigged_corpus
+from rigjax.evaluate import end_errors, load_ground_truth, rigged_corpus
 from rigjax.graph import graph_from_edges
 from rigjax.mesh import mesh_from_arrays
 from rigjax.params import default_options
@@ -148,7 +148,7 @@ def test_rigged_more_correspondences(monkeypatch):
         # The artist's own joints are right with zero error.
         J = np.array([gt.all_joints[gt.all_names.index(mapped[n])] if n in mapped else np.zeros(3)
                       for n in names])
-        ends = bench_real.end_errors(J, names, gt, gt.template)
+        ends = end_errors(J, names, gt, gt.template)
         assert len(ends) == 5 and max(ends.values()) == 0.0, path.stem
     # Without an explicit corpus the config's ``corpus`` key picks the folder under the shared root.
     monkeypatch.setenv("RIGJAX_SHARED", str(SHARED))

@@ -34,6 +34,7 @@ from ..params import (
 from ._common import LearnResult
 from .data import Example, build_examples
 from .discrete import DiscreteSettings, evaluate_discrete, learn_discrete
+from .placement import run_learn_placement
 from .refine_weights import RefineSettings, evaluate_refine, learn_refine
 
 # ---------------------------------------------------------------------------------------------------
@@ -254,8 +255,10 @@ def run_learn(
     shared: str | Path | None = None,
     jobs: int | None = 1,
     scheduler=None,
-) -> LearnResult:
-    """``rigjax learn discrete|refine``: learn, write the weights TOML, report on stderr.
+) -> LearnResult | dict:
+    """``rigjax learn discrete|refine|placement``: learn, write the weights TOML (placement: the
+    tables, ``out`` a folder; returns ``{template: coefficients}``, see
+    :func:`rigjax.learn.placement.run_learn_placement`), report on stderr.
 
     Parameters
     ----------
@@ -270,9 +273,11 @@ def run_learn(
     Returns the :class:`LearnResult`; ``extra["comparison"]`` holds the dev evaluation
     (``[eval] enabled``): uniform / paper / learned (discrete) or paper / learned (refine).
     """
-    if what not in ("discrete", "refine"):
-        raise ConfigError(f"learn: what must be 'discrete' or 'refine', got {what!r}")
+    if what not in ("discrete", "refine", "placement"):
+        raise ConfigError(f"learn: what must be 'discrete', 'refine' or 'placement', got {what!r}")
     cfg = load_config(config, variant, overrides)
+    if what == "placement":
+        return run_learn_placement(cfg, out, progress=progress, shared=shared, jobs=jobs, scheduler=scheduler)
     data = cfg.get("data")
     if not isinstance(data, dict):
         raise ConfigError(f"{config}: no [data] table")

@@ -1,0 +1,283 @@
+"""``rigjax learn placement``: learn where artists put each joint from the dev artist rigs.
+
+1. Every dev artist rig (:func:`rigjax.learn.data.dev_rigged_models`: the dev models of ``rigged/`` and
+   ``rigged_more/`` with a correspondence) is rigged with its template, upright as its correspondence
+   says, with the placement off (:func:`unplaced_rig`; cached as one JSON per model).
+2. Each becomes a :class:`PlacementCase`: its refined joints, their placement basis, the artist's joint
+   mapped to each template joint, every compared artist joint, the size ``L``, and whether the rig is
+   right (:func:`rigjax.evaluate.end_errors` within ``tolerance``).
+3. :func:`learn_placement` fits one table per template on the right cases
+   (:func:`rigjax.placement.fit_placement`); :func:`validate` measures it on held-out folds.
+
+How conventions that differ between artists are handled: the target is the artist's own joint through
+the correspondence (skull base, wrist, ankle, as each artist put it) and the loss also holds every
+compared artist joint (CD-J2J), so the table learns the conventions the dev artists share on average;
+wrong rigs are left out (their joints say nothing about placement).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .._x64 import float64
+from ..batch import run_tasks
+from ..errors import ConfigError, RigError
+from ..evaluate import end_errors, load_ground_truth, shared_root
+from ..metrics import cd_j2j
+from ..params import options_from_dict
+from ..pipeline import rig
+from ..placement import PlacementExample, fit_placement, placement_basis, placement_table, side_signs
+from ..skeleton import Skeleton, load_skeleton
+from ._common import progress as progress_bar
+from .data import _rigged_corpus_name, dev_rigged_models, family
+
+__all__ = ["PlacementSettings", "PlacementCase", "unplaced_rig", "build_cases", "learn_placement",
+           "validate", "write_tables", "placement_settings", "run_learn_placement"]
+
+
+@dataclass(frozen=True)
+class PlacementSettings:
+    """``ridge``: weight of ``||c||^2``; ``mapped_weight``: weight of the mapped-joint distance next to
+    CD-J2J; ``tolerance``: % of L within which every end joint must lie for a rig to be learned from."""
+
+    ridge: float = 0.1
+    mapped_weight: float = 0.0
+    tolerance: float = 10.0
+    max_steps: int = 500
+
+
+def _ground_truth(model: str, shared: Path):
+    corpus = _rigged_corpus_name(model)  # ConfigError for anything that is not dev
+    return load_ground_truth(model, shared / "corpus" / corpus)
+
+
+@float64
+def unplaced_rig(model: str, shared: str | Path | None = None) -> dict[str, Any]:
+    """One dev artist model rigged with its template and upright frame, the placement off.
+
+    Returns a JSON-able row: ``model``, ``template``, ``joints`` (J, 3) in the ground truth's frame,
+    ``depth`` (J,) inside the mesh (input units), ``rotation`` (3, 3) (the template's axes in that
+    frame, as rows), ``seconds``; or ``error`` (one line) when the model does not rig.
+    """
+    root = shared_root(shared, dev_fallback=True)
+    gt = _ground_truth(model, root)
+    R = np.eye(3) if gt.input_rotation is None else gt.input_rotation
+    opts = options_from_dict({"placement": {"enabled": False}})
+    t0 = time.perf_counter()
+    try:
+        r = rig(gt.mesh_path, gt.template, config=opts, rotate=R)
+        row = dict(model=model, template=gt.template, joints=np.asarray(r.joints).tolist(),
+                   depth=list(r.report["placement"]["depth"]),
+                   rotation=np.asarray(r.report.get("rotation", np.eye(3))).tolist())
+    except RigError as e:
+        row = dict(model=model, template=gt.template, error=str(e).splitlines()[0])
+    row["seconds"] = time.perf_counter() - t0
+    return row
+
+
+@dataclass(frozen=True)
+class PlacementCase:
+    """A dev artist rig ready to learn placement from (see the module docstring)."""
+
+    model: str
+    skeleton: Skeleton
+    example: PlacementExample
+    right: bool
+    gt: Any
+
+    @property
+    def family(self) -> str:
+        return family(self.model)
+
+    def placed(self, coefficients: np.ndarray) -> np.ndarray:
+        """(J, 3) the joints placed with ``coefficients`` (no keep-inside step: no field here)."""
+        return self.example.joints + np.einsum("jck,jk->jc", self.example.basis, coefficients)
+
+    def scores(self, joints: np.ndarray, tolerance: float) -> dict[str, Any]:
+        """CD-J2J, the mean mapped-joint distance (% of L) and "right" of ``joints``."""
+        ex = self.example
+        ok = np.all(np.isfinite(ex.artist), axis=1)
+        mapped = 100.0 * np.linalg.norm(joints[ok] - ex.artist[ok], axis=1).mean() / ex.size
+        ends = end_errors(joints, self.skeleton.names, self.gt, self.gt.template)
+        return dict(cd=cd_j2j(joints, self.gt.joints, ex.size), mapped=float(mapped),
+                    right=bool(ends) and max(ends.values()) <= tolerance)
+
+
+def _case(row: dict, skeleton: Skeleton, gt, tolerance: float) -> PlacementCase:
+    joints = np.asarray(row["joints"], dtype=np.float64)
+    basis = np.asarray(placement_basis(joints, skeleton.parents, np.asarray(row["depth"]),
+                                       np.asarray(row["rotation"]), side_signs(skeleton)))
+    artist = np.full_like(joints, np.nan)
+    names = list(gt.all_names)
+    for j, t in enumerate(skeleton.names):
+        g = gt.correspondence.get(t)
+        if g in names:
+            artist[j] = gt.all_joints[names.index(g)]
+    ex = PlacementExample(joints, basis, artist, np.asarray(gt.joints, np.float64), float(gt.L))
+    ends = end_errors(joints, skeleton.names, gt, gt.template)
+    return PlacementCase(row["model"], skeleton, ex, bool(ends) and max(ends.values()) <= tolerance, gt)
+
+
+def _unplaced_task(task) -> dict:
+    model, shared = task
+    return unplaced_rig(model, shared)
+
+
+def build_cases(models: list[str] | None = None, *, settings: PlacementSettings | None = None,
+                cache: str | Path | None = None, shared: str | Path | None = None, jobs: int | None = 1,
+                scheduler=None, progress: bool = True) -> list[PlacementCase]:
+    """The :class:`PlacementCase` of each dev artist model (default all of them) that rigs.
+
+    ``cache``: a folder of one JSON row per model (:func:`unplaced_rig`), reused when present.
+    ``jobs`` / ``scheduler``: where the rigs run (:func:`rigjax.batch.run_tasks`).
+    """
+    s = PlacementSettings() if settings is None else settings
+    models = dev_rigged_models() if models is None else list(models)
+    for m in models:
+        _rigged_corpus_name(m)  # refuse test models before anything runs
+    root = shared_root(shared, dev_fallback=True)
+    folder = Path(cache) if cache is not None else None
+    rows: dict[str, dict] = {}
+    if folder is not None:
+        folder.mkdir(parents=True, exist_ok=True)
+        for m in models:
+            p = folder / f"{m}.json"
+            if p.exists():
+                rows[m] = json.loads(p.read_text())
+    todo = [m for m in models if m not in rows]
+    if todo:
+        bar = progress_bar(range(len(todo)), progress, desc="placement rigs", unit="mesh")
+        results = run_tasks(_unplaced_task, [(m, str(root)) for m in todo], jobs=jobs, scheduler=scheduler)
+        for (i, row), _ in zip(results, bar):
+            if not isinstance(row, dict):
+                raise ConfigError(f"learn placement: {todo[i]} failed: {getattr(row, 'message', row)}")
+            rows[todo[i]] = row
+            if folder is not None:  # as each finishes: a stopped run keeps what it did
+                (folder / f"{todo[i]}.json").write_text(json.dumps(row) + "\n")
+    skeletons: dict[str, Skeleton] = {}
+    cases = []
+    for m in models:
+        row = rows[m]
+        if "error" in row:
+            if progress:
+                print(f"[rigjax] placement: {m} does not rig ({row['error']}); left out", file=sys.stderr)
+            continue
+        skel = skeletons.setdefault(row["template"], load_skeleton(row["template"]))
+        cases.append(_case(row, skel, _ground_truth(m, root), s.tolerance))
+    return cases
+
+
+def learn_placement(cases: list[PlacementCase], template: str,
+                    settings: PlacementSettings | None = None) -> tuple[np.ndarray, dict]:
+    """(J, K) placement coefficients of ``template`` from the right ``cases`` of it, and the fit's
+    report (plus ``models``: those learned from)."""
+    s = PlacementSettings() if settings is None else settings
+    train = [c for c in cases if c.skeleton.name == template and c.right]
+    if not train:
+        raise ConfigError(f"learn placement: no right dev rig of template {template!r} to learn from")
+    C, rep = fit_placement([c.example for c in train], train[0].skeleton.symmetric, ridge=s.ridge,
+                           mapped_weight=s.mapped_weight, max_steps=s.max_steps)
+    return C, {**rep, "models": [c.model for c in train]}
+
+
+def validate(cases: list[PlacementCase], settings: PlacementSettings | None = None,
+             folds: dict[str, str] | None = None) -> list[dict]:
+    """Held-out scores: each case placed by a table learned without its fold.
+
+    ``folds``: template -> ``"family"`` (leave one asset family out) or ``"model"`` (leave one model
+    out); default family. Returns one row per case: ``model``, ``template``, ``family``, ``n_train``,
+    ``before`` / ``after`` (:meth:`PlacementCase.scores`).
+    """
+    s = PlacementSettings() if settings is None else settings
+    folds = folds or {}
+    rows = []
+    for c in cases:
+        how = folds.get(c.skeleton.name, "family")
+        if how not in ("family", "model"):
+            raise ConfigError(f"validate: folds must be 'family' or 'model', got {how!r}")
+        key = (lambda o: o.family) if how == "family" else (lambda o: o.model)
+        train = [o for o in cases if o.skeleton.name == c.skeleton.name and key(o) != key(c)]
+        C, _ = learn_placement(train, c.skeleton.name, s)
+        rows.append(dict(model=c.model, template=c.skeleton.name, family=c.family, folds=how,
+                         n_train=sum(o.right for o in train), before=c.scores(c.example.joints, s.tolerance),
+                         after=c.scores(c.placed(C), s.tolerance)))
+    return rows
+
+
+def write_tables(cases: list[PlacementCase], out: str | Path, settings: PlacementSettings | None = None,
+                 note: str = "") -> list[Path]:
+    """Learn every template the cases hold and write ``out/<template>.toml``; the paths written."""
+    s = PlacementSettings() if settings is None else settings
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name in sorted({c.skeleton.name for c in cases}):
+        C, rep = learn_placement(cases, name, s)
+        skel = next(c.skeleton for c in cases if c.skeleton.name == name)
+        text = (f"Learned by `rigjax learn placement` from {len(rep['models'])} right dev artist rigs\n"
+                f"(ridge {s.ridge:g}, mapped_weight {s.mapped_weight:g}; loss {rep['loss_before']:.3f} -> "
+                f"{rep['loss_after']:.3f}, {rep['steps']} BFGS steps).")
+        path = folder / f"{name}.toml"
+        path.write_text(placement_table(skel, C, text + ("\n" + note if note else "")))
+        paths.append(path)
+    return paths
+
+
+def placement_settings(cfg: dict) -> PlacementSettings:
+    """The ``[learn]`` table of a placement learning configuration, checked."""
+    where = cfg.get("_path", "<config>")
+    sec = cfg.get("learn", {})
+    fields = {f.name: f.type for f in dataclasses.fields(PlacementSettings)}
+    unknown = set(sec) - set(fields)
+    if unknown:
+        raise ConfigError(f"{where}: [learn] unknown keys {sorted(unknown)} (known: {', '.join(fields)})")
+    values = {}
+    for k, v in sec.items():
+        kind = int if k == "max_steps" else float
+        if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v) or v < 0:
+            raise ConfigError(f"{where}: [learn] {k} must be a non-negative number, got {v!r}")
+        values[k] = kind(v)
+    return PlacementSettings(**values)
+
+
+def run_learn_placement(cfg: dict, out: str | Path | None = None, *, progress: bool = True,
+                        shared: str | Path | None = None, jobs: int | None = 1,
+                        scheduler=None) -> dict[str, np.ndarray]:
+    """``rigjax learn placement``: learn a table per template from the configured dev rigs and write
+    ``out/<template>.toml`` (None: print them on stdout). Returns ``{template: (J, K) coefficients}``."""
+    where = cfg.get("_path", "<config>")
+    data = cfg.get("data", {})
+    models = data.get("models", "dev")
+    if models == "dev":
+        models = None
+    elif not isinstance(models, list) or not all(isinstance(m, str) for m in models):
+        raise ConfigError(f"{where}: [data] models must be \"dev\" or a list of dev artist models")
+    settings = placement_settings(cfg)
+    cases = build_cases(models, settings=settings, cache=data.get("cache") or None,
+                        shared=shared if shared is not None else data.get("shared"), jobs=jobs,
+                        scheduler=scheduler, progress=progress)
+    learned = {}
+    for name in sorted({c.skeleton.name for c in cases}):
+        learned[name], rep = learn_placement(cases, name, settings)
+        if progress:
+            print(f"learn placement {name}: {len(rep['models'])} right rigs, loss "
+                  f"{rep['loss_before']:.3f} -> {rep['loss_after']:.3f} ({rep['steps']} steps)",
+                  file=sys.stderr)
+    note = f"rigjax learn placement --config {where}"
+    if out is None:
+        for name, C in learned.items():
+            skel = next(c.skeleton for c in cases if c.skeleton.name == name)
+            sys.stdout.write(placement_table(skel, C, note))
+    else:
+        for p in write_tables(cases, out, settings, note=note):
+            if progress:
+                print(f"wrote {p}", file=sys.stderr)
+    return learned
