@@ -26,7 +26,7 @@ _EXPORTS = {
 }
 _SUBMODULES = {
     "batch", "deform", "demo", "errors", "evaluate", "field", "geometry", "graph", "io", "learn", "mesh",
-    "motion", "params", "penalties", "pipeline", "preview", "procedural", "refine", "search",
+    "motion", "params", "penalties", "pipeline", "placement", "preview", "procedural", "refine", "search",
     "skeleton", "skin", "spheres", "view",
 }
 
