@@ -315,10 +315,11 @@ class VerdictParams:
 @dataclass(frozen=True)
 class PlacementParams:
     """Learned joint placement after refinement (:mod:`rigjax.placement`; not in the original).
-    ``tables``: template name -> a placement TOML of one's own (default: the packaged
-    ``configs/placement/<template>.toml``)."""
+    ``leaves``: also move the leaf joints (head, hands, feet, tail). ``tables``: template name -> a
+    placement TOML of one's own (default: the packaged ``configs/placement/<template>.toml``)."""
 
     enabled: bool = _c()
+    leaves: bool = _c()
     inside_steps: int = _c(ge=0, le=30)
     tables: FrozenMap = _c(values="str")
 

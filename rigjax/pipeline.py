@@ -720,6 +720,8 @@ def _place(joints_n: np.ndarray, skel: Skeleton, field, m: Mesh, params) -> tupl
     C = load_placement(skel, params.tables.get(skel.name)) if params.enabled else None
     if C is None:
         return joints_n, rep
+    if not params.leaves:
+        C = np.where(np.isin(np.arange(skel.n_joints), skel.parents)[:, None], C, 0.0)
     placed = np.asarray(place_joints(joints_n, skel.parents, depth, np.eye(3), side_signs(skel), C))
     delta = placed - joints_n
     t = np.ones(len(joints_n))

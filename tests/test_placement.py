@@ -161,6 +161,7 @@ def test_the_pipeline_places_joints_and_keeps_them_inside(tmp_path):
     C = np.zeros((skel.n_joints, K))
     C[skel.index("head"), 0] = -0.4  # the head down towards the shoulders
     C[skel.index("lhand"), 4] = 50.0  # far outside the arm: must be pulled back in
+    C[skel.index("lelbow"), 1] = 0.2  # an inner joint towards the hand
     path = tmp_path / "human.toml"
     path.write_text(placement_table(skel, C))
     opts = default_options()
@@ -173,13 +174,22 @@ def test_the_pipeline_places_joints_and_keeps_them_inside(tmp_path):
     h, s = skel.index("head"), skel.index("shoulders")
     np.testing.assert_allclose(on.joints[h], off.joints[h] - 0.4 * (off.joints[h] - off.joints[s]), atol=1e-9)
     moved = np.linalg.norm(on.joints - off.joints, axis=1)
-    untouched = [j for j in range(skel.n_joints) if j not in (h, skel.index("lhand"))]
+    e = skel.index("lelbow")
+    hand = off.joints[skel.index("lhand")]
+    np.testing.assert_allclose(on.joints[e], off.joints[e] + 0.2 * (hand - off.joints[e]), atol=1e-9)
+    untouched = [j for j in range(skel.n_joints) if j not in (h, e, skel.index("lhand"))]
     np.testing.assert_allclose(moved[untouched], 0.0, atol=1e-12)
     np.testing.assert_allclose(on.weights, off.weights, atol=1e-12)  # bone heat runs on the refined bones
     assert on.report["placement"]["pulled_inside"] >= 1
     assert np.all(np.asarray(on.report["placement"]["depth"]) >= 0)
     d = SignedDistance(biped.vertices, biped.faces)(on.joints[[skel.index("lhand")]])
     assert d[0] < 0  # the hand stayed inside the arm
+    inner = rig((biped.vertices, biped.faces), "human", up="+y", forward="+z",
+                config=opts.replace(placement=dataclasses.replace(
+                    opts.placement, enabled=True, leaves=False, tables={"human": str(path)})))
+    np.testing.assert_allclose(inner.joints[[h, skel.index("lhand")]], off.joints[[h, skel.index("lhand")]],
+                               atol=1e-12)  # leaves stay where refinement put them
+    np.testing.assert_allclose(inner.joints[e], on.joints[e], atol=1e-12)
 
 
 # ------------------------------------------------------------------ learning from the dev artist rigs
