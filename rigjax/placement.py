@@ -190,13 +190,16 @@ def _packaged_table(name: str) -> dict | None:
 
 def load_placement(skeleton: Skeleton, path=None) -> np.ndarray | None:
     """(J, K) the placement coefficients of ``skeleton``: from ``path``, else the packaged
-    ``configs/placement/<name>.toml``; None when there is none (a user's own template).
+    ``configs/placement/<name>.toml``; None when there is none, or when the packaged table is for
+    other joints (a template of one's own that reuses a built-in name).
 
-    Raises :class:`ConfigError` naming the file when it does not match the template's joints.
+    Raises :class:`ConfigError` naming the file when a given table does not match the template.
     """
     if path is None:
         data = _packaged_table(skeleton.name)
         where = str(packaged("placement", f"{skeleton.name}.toml"))
+        if data is not None and set(data.get("joints", {})) != set(skeleton.names):
+            return None
     else:
         data, where = read_toml(path), str(path)
     if data is None:

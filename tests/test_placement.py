@@ -229,3 +229,10 @@ def test_the_default_places_joints_and_pinocchio2007_does_not():
         skel = load_skeleton(name)
         C = load_placement(skel)
         assert C is not None and C.shape == (skel.n_joints, K) and np.abs(C).max() > 0
+
+
+def test_a_template_of_ones_own_named_like_a_built_in_one_gets_no_packaged_table():
+    human = load_skeleton("human")
+    mine = dataclasses.replace(human, names=tuple(n.upper() for n in human.names))
+    assert load_placement(mine) is None
+    assert load_placement(dataclasses.replace(human, name="my_biped")) is None
