@@ -76,12 +76,17 @@ def run_demo(out: Path, kind: str = "biped", verbose: bool = True, *, options: O
     char = make(params=opts.procedural)
     mesh = char.to_mesh(opts.normalize)
     r = pipeline.rig(mesh, char.skeleton, config=opts, verbose=verbose)
-    err = np.linalg.norm(r.joints - char.joints, axis=1) / float(np.ptp(char.vertices, axis=0).max())
+    size = float(np.ptp(char.vertices, axis=0).max())
+    err = np.linalg.norm(r.joints - char.joints, axis=1) / size
     r.report["ground_truth"] = {
         "joint_error_mean_percent": float(100 * err.mean()),
         "joint_error_max_percent": float(100 * err.max()),
         "worst_joint": char.names[int(err.argmax())],
     }
+    refined = r.report.get("placement", {}).get("refined_joints")
+    if refined is not None:  # the generator's joints follow the template's convention, not an artist's
+        r.report["ground_truth"]["refined_joint_error_mean_percent"] = float(
+            100 * np.mean(np.linalg.norm(np.asarray(refined) - char.joints, axis=1) / size))
     out = Path(out)
     r.save(out)
     walk = procedural_walk(r, params=opts.demo)
@@ -95,6 +100,11 @@ def run_demo(out: Path, kind: str = "biped", verbose: bool = True, *, options: O
             f"max {100 * err.max():.2f} % ({char.names[int(err.argmax())]}) of the height",
             file=sys.stderr,
         )
+        if refined is not None:
+            before = r.report["ground_truth"]["refined_joint_error_mean_percent"]
+            print(f"  (the generator puts the joints where the template does; before the learned placement, "
+                  f"which moves them to where artists put them, the mean was {before:.2f} %)",
+                  file=sys.stderr)
         files = "skeleton.out attachment.out rig.glb mesh.obj preview.png report.json walk.glb walk.gif"
         print(f"wrote {out}/: {files}", file=sys.stderr)
     return r.report

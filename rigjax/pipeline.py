@@ -442,9 +442,13 @@ def rig(
     report["skin"] = skin_report
     stages.total()
     report["timings"] = stages.timings
-    joints_in = work.to_input(joints_n)
-    if work is not m:
-        joints_in = joints_in @ report["rotation"]  # back to the mesh's own frame
+    def to_input(J):
+        J = work.to_input(J)
+        return J @ report["rotation"] if work is not m else J  # back to the mesh's own frame
+
+    joints_in = to_input(joints_n)
+    if report.get("placement", {}).get("applied"):
+        report["placement"]["refined_joints"] = to_input(skin_joints).tolist()  # before the placement
     if verbose and report["verdict"]["status"] != "ok":
         reasons = "; ".join(report["verdict"]["reasons"])
         print(f"[rigjax] doubtful rig: {reasons}", file=sys.stderr, flush=True)

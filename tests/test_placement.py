@@ -180,6 +180,7 @@ def test_the_pipeline_places_joints_and_keeps_them_inside(tmp_path):
     untouched = [j for j in range(skel.n_joints) if j not in (h, e, skel.index("lhand"))]
     np.testing.assert_allclose(moved[untouched], 0.0, atol=1e-12)
     np.testing.assert_allclose(on.weights, off.weights, atol=1e-12)  # bone heat runs on the refined bones
+    np.testing.assert_allclose(on.report["placement"]["refined_joints"], off.joints, atol=1e-9)
     assert on.report["placement"]["pulled_inside"] >= 1
     assert np.all(np.asarray(on.report["placement"]["depth"]) >= 0)
     d = SignedDistance(biped.vertices, biped.faces)(on.joints[[skel.index("lhand")]])
