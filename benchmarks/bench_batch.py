@@ -12,7 +12,9 @@
     .venv/bin/python benchmarks/bench_batch.py [--only refine rig eval] [--jobs 2] [--characters 4]
 
 Both commands run as subprocesses with the persistent compilation cache as the command line has
-it (on; a first run fills it: pass ``--warm`` to run each once before timing).
+it (on; a first run fills it: pass ``--warm`` to run each once before timing). Each prints its
+CPU seconds and the load average around it: the machine is shared, and the wall clock of two
+workers says little when others keep a core busy.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import resource
 import subprocess
 import sys
 import tempfile
@@ -128,6 +131,16 @@ def _run(cmd: list[str]) -> tuple[float, int]:
     return time.perf_counter() - t0, rc
 
 
+def _timed(cmd: list[str]) -> tuple[float, int, float, str]:
+    """(wall s, exit code, CPU s of the command and its reaped descendants, load averages around it):
+    on a shared machine the CPU seconds say what the wall clock cannot (others' load)."""
+    r0, l0 = resource.getrusage(resource.RUSAGE_CHILDREN), os.getloadavg()[0]
+    wall, rc = _run(cmd)
+    r1, l1 = resource.getrusage(resource.RUSAGE_CHILDREN), os.getloadavg()[0]
+    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+    return wall, rc, cpu, f"load {l0:.1f} -> {l1:.1f}"
+
+
 def _original_seconds(names: list[str]) -> float:
     total = {}
     for line in TIMINGS.read_text().splitlines():
@@ -147,9 +160,9 @@ def bench_rig(jobs: int, warm: bool) -> None:
         cmd = RIGJAX + ["rig", *map(str, BLOBS), "--jobs", str(jobs), "-q"]
         if warm:
             _run(cmd + ["--out", f"{tmp}/warm"])
-        wall, rc = _run(cmd + ["--out", f"{tmp}/out"])
-    print(f"rigjax rig Model9..16 --jobs {jobs}: {wall:.1f} s wall (exit {rc}); the original's 8 runs "
-          f"{orig:.1f} s: {wall / orig:.2f}x (goal <= 0.5x)")
+        wall, rc, cpu, load = _timed(cmd + ["--out", f"{tmp}/out"])
+    print(f"rigjax rig Model9..16 --jobs {jobs}: {wall:.1f} s wall (exit {rc}), {cpu:.1f} CPU s, {load}; "
+          f"the original's 8 runs {orig:.1f} s: {wall / orig:.2f}x (goal <= 0.5x)")
     sys.stdout.flush()
 
 
@@ -157,10 +170,11 @@ def bench_eval(warm: bool) -> None:
     times = {}
     for n in (1, 2):
         cmd = RIGJAX + ["eval", "--split", "dev", "--scheduler", f"local:{n}"]
-        if warm and n == 1:
+        if warm:  # each worker count once before timing it
             _run(cmd)
-        times[n], rc = _run(cmd)
-        print(f"rigjax eval --split dev --scheduler local:{n}: {times[n]:.1f} s (exit {rc})")
+        times[n], rc, cpu, load = _timed(cmd)
+        print(f"rigjax eval --split dev --scheduler local:{n}: {times[n]:.1f} s (exit {rc}), "
+              f"{cpu:.1f} CPU s, {load}")
         sys.stdout.flush()
     print(f"  speed-up with 2 workers: {times[1] / times[2]:.2f}x (goal >= 1.7x)")
 

@@ -3,13 +3,17 @@
 :func:`rig_many` (``rigjax rig A.obj B.obj ... --out DIR``) writes ``DIR/<mesh stem>/`` per mesh
 (``Rig.save``: ``report.json`` last, so a folder with one is complete) and ``DIR/summary.jsonl``
 (one JSON line per character, appended as each finishes) and ``DIR/summary.json`` (every row, one
-line each, rewritten as they finish). A failed character is a row, never the end of the batch.
+line each, rewritten as they finish), and at the end the gathered table ``DIR/summary.parquet``
+when pyarrow is installed (the ``parquet`` extra; :func:`write_table`). A failed character is a
+row, never the end of the batch.
 
 Where the work runs (:func:`run_tasks`, shared with ``rigjax eval``):
 
 - ``jobs=1`` (or one task): in this process, one after another.
 - ``jobs=N``: a pool of N *spawned* processes (JAX is not fork-safe, and workers must not share
-  JAX state); each turns on the persistent compilation cache, so they share compilations. A task
+  JAX state); each turns on the persistent compilation cache, so they share compilations. When
+  the workers are as many as the cores, their BLAS libraries run on one thread each
+  (:func:`worker_environment`). A task
   whose worker dies (a crash, the out-of-memory killer) is retried once in a process of its own;
   if that dies too, its row says so and the batch goes on.
 - ``scheduler="tcp://host:8786"`` (or a ``distributed.Client``): a Dask cluster; ``"local:N"`` starts a
@@ -26,6 +30,7 @@ from __future__ import annotations
 
 import glob
 import hashlib
+import importlib.util
 import json
 import multiprocessing
 import os
@@ -35,6 +40,7 @@ import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -51,7 +57,7 @@ from .skeleton import Skeleton, load_skeleton
 
 __all__ = [
     "RigTask", "rig_many", "rig_task", "run_tasks", "expand_meshes", "is_batch", "default_jobs",
-    "finished_row",
+    "finished_row", "write_table", "worker_environment", "parquet_available", "TABLE_SUFFIXES",
 ]
 
 #: What a worker that died says (the row's ``error``).
@@ -227,6 +233,25 @@ class _Failure:
 
 _WORKER: dict[str, Any] = {"ready": False, "started": None}
 
+#: The thread counts of the BLAS / OpenMP libraries in a worker that has no core to spare.
+ONE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def worker_environment(workers: int, cores: int | None = None) -> dict[str, str]:
+    """The environment of each of ``workers`` processes on a machine of ``cores`` (default
+    :func:`default_jobs`): when they are at least as many as the cores, the BLAS / OpenMP
+    libraries on one thread each (:data:`ONE_THREAD`, as Dask's nanny has it), else ``{}``; a
+    variable the user set is kept.
+
+    XLA keeps its threads: ``XLA_FLAGS=--xla_cpu_multi_thread_eigen=false`` gained nothing
+    measurable with 2 workers on 2 cores (benchmarks/bench_batch.py), and XLA's flags are part of
+    its compilation cache key, so such workers would compile everything again (about 45 CPU
+    seconds each on the first batch) instead of loading what single runs cached."""
+    cores = default_jobs() if cores is None else cores
+    if workers < cores:
+        return {}
+    return {k: v for k, v in ONE_THREAD.items() if k not in os.environ}
+
 
 def _worker_setup(started=None) -> None:
     """Once per worker process: the persistent compilation cache (workers share compilations);
@@ -253,7 +278,7 @@ def _run_in_worker(fn: Callable, index: int, task) -> Any:
 
 def run_tasks(
     fn: Callable[[Any], Any], tasks: Sequence[Any], *, jobs: int | None = None, scheduler=None,
-    on_error: Callable[[Any, str], Any] | None = None,
+    on_error: Callable[[Any, str], Any] | None = None, cost: Callable[[Any], float] | None = None,
 ) -> Iterator[tuple[int, Any]]:
     """Run ``fn(task)`` for every task; yield ``(index, result)`` as each finishes.
 
@@ -265,6 +290,8 @@ def run_tasks(
         single-threaded processes), or a ``distributed.Client``; overrides ``jobs``.
     on_error : ``(task, message) -> result`` for a task that raised or whose worker died
         (default: the :class:`_Failure` itself).
+    cost : ``task -> estimated work`` (e.g. the mesh file's size): workers start the costliest
+        first, so that they finish together (the yielded indices still refer to ``tasks``).
     """
     def result(i, res):
         if isinstance(res, _Failure) and on_error is not None:
@@ -273,13 +300,17 @@ def run_tasks(
 
     if not tasks:
         return
+    n = min(default_jobs() if jobs is None else int(jobs), len(tasks))
+    order = list(range(len(tasks)))
+    if cost is not None and (scheduler is not None or n > 1):
+        order.sort(key=lambda i: -cost(tasks[i]))  # stable: ties keep their order
+    queue = [tasks[i] for i in order]
     if scheduler is not None:
-        it = _dask_results(fn, tasks, scheduler)
+        it = _dask_results(fn, queue, scheduler)
     else:
-        n = min(default_jobs() if jobs is None else int(jobs), len(tasks))
-        it = ((i, _call(fn, t)) for i, t in enumerate(tasks)) if n <= 1 else _pool_results(fn, tasks, n)
-    for i, res in it:
-        yield i, result(i, res)
+        it = ((i, _call(fn, t)) for i, t in enumerate(queue)) if n <= 1 else _pool_results(fn, queue, n)
+    for k, res in it:
+        yield order[k], result(order[k], res)
 
 
 def _pool(workers: int, started):
@@ -287,13 +318,31 @@ def _pool(workers: int, started):
     return ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_setup, initargs=(started,))
 
 
+@contextmanager
+def _environ(env: dict[str, str]):
+    """``os.environ`` updated while worker processes are spawned (they inherit it; the BLAS
+    libraries read theirs when numpy loads, before any initializer could set it), then restored."""
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def _pool_results(fn, tasks, workers: int) -> Iterator[tuple[int, Any]]:
     ctx = multiprocessing.get_context("spawn")
+    env = worker_environment(workers)
     todo, alone, dry = list(range(len(tasks))), [], 0
     while todo:
         started = ctx.SimpleQueue()
-        ex = _pool(min(workers, len(todo)), started)
-        futures = {ex.submit(_run_in_worker, fn, i, tasks[i]): i for i in todo}
+        with _environ(env):  # the pool spawns its processes on demand, as tasks are submitted
+            ex = _pool(min(workers, len(todo)), started)
+            futures = {ex.submit(_run_in_worker, fn, i, tasks[i]): i for i in todo}
         done = set()
         try:
             for f in as_completed(futures):
@@ -320,9 +369,11 @@ def _pool_results(fn, tasks, workers: int) -> Iterator[tuple[int, Any]]:
             todo = []
     for i in alone:
         started = ctx.SimpleQueue()
-        ex = _pool(1, started)
+        with _environ(env):
+            ex = _pool(1, started)
+            future = ex.submit(_run_in_worker, fn, i, tasks[i])
         try:
-            res = ex.submit(_run_in_worker, fn, i, tasks[i]).result()
+            res = future.result()
         except BrokenProcessPool:
             res = _Failure(WORKER_DIED)
         finally:
@@ -346,7 +397,8 @@ def _dask_results(fn, tasks, scheduler) -> Iterator[tuple[int, Any]]:
             if not n_text.isdigit() or int(n_text) < 1:
                 raise RigError(f"scheduler {text!r}: expected local:N with N >= 1 workers")
             cluster = distributed.LocalCluster(
-                n_workers=int(n_text), threads_per_worker=1, processes=True, dashboard_address=None
+                n_workers=int(n_text), threads_per_worker=1, processes=True, dashboard_address=None,
+                env=worker_environment(int(n_text)),
             )
             client = distributed.Client(cluster)
         else:
@@ -374,6 +426,59 @@ def _dask_results(fn, tasks, scheduler) -> Iterator[tuple[int, Any]]:
             cluster.close()
 
 
+# ------------------------------------------------------------------------------------- tables
+
+#: The gathered table's formats, by the file's suffix (:func:`write_table`).
+TABLE_SUFFIXES = (".parquet", ".jsonl", ".json")
+
+
+def parquet_available() -> bool:
+    """Whether :func:`write_table` can write Parquet (pyarrow is installed: the ``parquet`` extra)."""
+    return importlib.util.find_spec("pyarrow") is not None
+
+
+def _arrow_table(rows: Sequence[dict]):
+    """rows -> a pyarrow Table: one column per key (in order of first appearance; a row without
+    it is null there); a column whose values have no common Arrow type is stored as JSON text."""
+    import pyarrow as pa  # optional (the parquet extra), and heavy: only when a table is written
+
+    names = list(dict.fromkeys(k for r in rows for k in r))
+    columns = {}
+    for k in names:
+        values = [r.get(k) for r in rows]
+        try:
+            columns[k] = pa.array(values)
+        except (pa.ArrowInvalid, pa.ArrowTypeError):
+            columns[k] = pa.array([None if v is None else json.dumps(v) for v in values], type=pa.string())
+    return pa.table(columns)
+
+
+def write_table(rows: Sequence[dict], path: str | os.PathLike, *, kind: str | None = None) -> Path:
+    """Write ``rows`` (dicts of JSON-like values) as one table, in the format ``kind`` (default
+    ``path``'s suffix): ``.parquet`` (needs pyarrow, the ``parquet`` extra), ``.jsonl`` (one JSON
+    object a line) or ``.json`` (a list, one row a line). Non-finite floats become nulls. Written
+    atomically (a temporary file renamed). Returns the path."""
+    path = Path(path)
+    suffix = (kind or path.suffix).lower()
+    if suffix not in TABLE_SUFFIXES:
+        raise RigError(f"{path}: a table is {', '.join(TABLE_SUFFIXES)}, not {suffix or 'no suffix'!r}")
+    clean = [pipeline._jsonable(r) for r in rows]
+    tmp = path.with_name(f".{path.name}.tmp")
+    if suffix == ".parquet":
+        if not parquet_available():
+            raise RigError(f"{path}: writing Parquet needs pyarrow: pip install 'rigjax[parquet]' "
+                           "(or write .jsonl)")
+        import pyarrow.parquet as pq  # optional, see _arrow_table
+
+        pq.write_table(_arrow_table(clean), tmp)
+    elif suffix == ".jsonl":
+        tmp.write_text("".join(json.dumps(r) + "\n" for r in clean))
+    else:
+        tmp.write_text("[\n" + ",\n".join(json.dumps(r) for r in clean) + "\n]\n" if clean else "[]\n")
+    os.replace(tmp, path)
+    return path
+
+
 # ------------------------------------------------------------------------------------- summary
 
 
@@ -383,10 +488,11 @@ _RESUME = ("a character is skipped when its folder holds report.json with the sa
 
 class _Summary:
     """``summary.jsonl`` appended per row, ``summary.json`` (one row a line) rewritten atomically
-    (at most every ``every`` seconds while running, and at the end)."""
+    (at most every ``every`` seconds while running, and at the end); ``parquet``: also
+    ``summary.parquet`` (every row) at the end."""
 
-    def __init__(self, out: Path, n: int, every: float = 1.0):
-        self.out, self.n, self.every = out, n, every
+    def __init__(self, out: Path, n: int, every: float = 1.0, parquet: bool = False):
+        self.out, self.n, self.every, self.parquet = out, n, every, parquet
         self.rows: dict[int, dict] = {}
         self.last = 0.0
         self.lines = open(out / "summary.jsonl", "w")  # this run's rows
@@ -413,6 +519,8 @@ class _Summary:
     def close(self) -> None:
         self.write()
         self.lines.close()
+        if self.parquet:
+            write_table([self.rows[i] for i in sorted(self.rows)], self.out / "summary.parquet")
 
 
 def _line(row: dict) -> str:
@@ -443,6 +551,7 @@ def rig_many(
     up: str | None = None,
     forward: str | None = None,
     resume: bool = True,
+    parquet: bool | None = None,
     progress: bool = True,
     verbose: bool = True,
     task: Callable[[RigTask], dict] = rig_task,
@@ -458,6 +567,8 @@ def rig_many(
         :func:`default_jobs` spawned processes; ``jobs=1`` in this process.
     skeleton, config, hints, beam_width, rotate, up, forward : as :func:`rigjax.rig`, for every mesh.
     resume : skip characters already rigged with these settings from the same input (default).
+    parquet : also gather the rows into ``out/summary.parquet`` at the end: None (default) when
+        pyarrow is installed, True always (a RigError before anything runs if it is not).
     progress : a tqdm bar on stderr, with a row per finished character (``verbose``: also the
         ones that are ok; otherwise only errors and doubtful rigs).
     task : the function that rigs one :class:`RigTask` (top-level, picklable; default
@@ -480,6 +591,9 @@ def rig_many(
     if not (isinstance(skeleton, str) and skeleton == "auto"):
         load_skeleton(skeleton, params=opts.skeleton)
     settings = _settings_key(skeleton, opts, kwargs)
+    if parquet and not parquet_available():
+        raise RigError("parquet=True needs pyarrow: pip install 'rigjax[parquet]'")
+    parquet = parquet_available() if parquet is None else bool(parquet)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
@@ -489,7 +603,7 @@ def rig_many(
                 rig_kwargs=kwargs, settings=settings)
         for p, name in zip(meshes, _unique_names(meshes))
     ]
-    summary = _Summary(out, len(tasks))
+    summary = _Summary(out, len(tasks), parquet=parquet)
     rows: list[dict | None] = [None] * len(tasks)
     for i, t in enumerate(tasks):
         row = finished_row(t) if resume else None
@@ -497,12 +611,12 @@ def rig_many(
             rows[i] = row
             summary.add(i, row)
     todo = [i for i, r in enumerate(rows) if r is None]
-    todo.sort(key=lambda i: -_size(tasks[i].mesh))  # largest first: the workers end together
     bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), desc="rig", unit="mesh",
                file=sys.stderr, disable=not progress, dynamic_ncols=True)
     try:
         results = run_tasks(task, [tasks[i] for i in todo], jobs=jobs, scheduler=scheduler,
-                            on_error=lambda t, message: _row(t, error=message))
+                            on_error=lambda t, message: _row(t, error=message),
+                            cost=lambda t: _size(t.mesh))  # largest first: the workers end together
         for k, row in results:
             i = todo[k]
             rows[i] = row

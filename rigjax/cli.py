@@ -267,7 +267,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--split", default="dev", choices=["dev", "test"])
     e.add_argument("--skeleton", default=None, help="override the template of every model")
     e.add_argument("--config", help="TOML with penalty weights and stage overrides")
-    e.add_argument("--out", help="write the table as JSON here")
+    e.add_argument("--out", help="write every row here: FILE.parquet (needs pyarrow), FILE.jsonl, else JSON")
     _batch_flags(e, "the models")
     e.set_defaults(func=_cmd_eval)
 

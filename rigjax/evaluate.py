@@ -646,11 +646,13 @@ def run_eval(
     split : ``"dev"`` or ``"test"``. skeleton : template for every model (default: each model's
         correspondence template; a model with neither is skipped). config : user TOML (weights and
         stage sections, :func:`rigjax.params.load_options`), passed to :func:`rigjax.pipeline.rig`;
-        its ``[eval]`` section sets the metrics' parameters. out : optional path of a JSON file
-        with every row. shared : the shared data root (default ``$RIGJAX_SHARED``, else
-        ``../shared`` of the working directory: a development checkout). jobs, scheduler : where
-        the models are rigged (:func:`rigjax.batch.run_tasks`): default here, one after another;
-        ``jobs=None`` one worker process per core; ``scheduler`` a Dask address or ``"local:N"``.
+        its ``[eval]`` section sets the metrics' parameters. out : optional path of the table of
+        every row (:func:`rigjax.batch.write_table`): ``.parquet`` (needs pyarrow), ``.jsonl``
+        (JSON lines), any other name a JSON list. shared : the shared data root (default
+        ``$RIGJAX_SHARED``, else ``../shared`` of the working directory: a development checkout).
+        jobs, scheduler : where the models are rigged (:func:`rigjax.batch.run_tasks`, the biggest
+        meshes first): default here, one after another; ``jobs=None`` one worker process per core;
+        ``scheduler`` a Dask address or ``"local:N"``.
 
     Returns
     -------
@@ -664,14 +666,25 @@ def run_eval(
     models = list(sp[split].get("rigged", []))
     tasks = [(model, corpus, skeleton, config, opts.eval) for model in models]
     rows: list[dict[str, Any]] = [{"model": m} for m in models]
+    if out is not None and Path(out).suffix.lower() == ".parquet" and not batch.parquet_available():
+        raise RigError(f"{out}: writing Parquet needs pyarrow: pip install 'rigjax[parquet]' "
+                       "(or write .jsonl)")
     done = batch.run_tasks(
         _eval_model, tasks, jobs=jobs, scheduler=scheduler,
         on_error=lambda t, message: {"model": t[0], "status": f"FAILED {message}"},
+        cost=lambda t: _model_size(t[1] / t[0]),  # the biggest meshes first: the workers end together
     )
     for i, row in tqdm(done, total=len(tasks), desc=f"eval {split}", unit="model", file=sys.stderr):
         rows[i] = row
     failed = any(str(r.get("status", "")).startswith("FAILED") for r in rows)
     print(format_table(rows))
     if out is not None:
-        Path(out).write_text(json.dumps([_row_summary(r) for r in rows], indent=1) + "\n")
+        kind = Path(out).suffix.lower()
+        batch.write_table([_row_summary(r) for r in rows], out,
+                          kind=kind if kind in batch.TABLE_SUFFIXES else ".json")  # any other: JSON
     return 1 if failed else 0
+
+
+def _model_size(folder: Path) -> int:
+    """Bytes of a ground-truth folder's ``*.bind.obj`` meshes (0 if none): its rigging's cost, roughly."""
+    return sum(p.stat().st_size for p in folder.glob("*.bind.obj"))

@@ -14,10 +14,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from matplotlib import colormaps
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
-from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
 from PIL import Image, ImageDraw, ImageFont
 
 from . import deform
@@ -46,6 +42,8 @@ def _camera(elev: float, azim: float) -> np.ndarray:
 
 def bone_colors(n: int) -> np.ndarray:
     """(n, 3) distinct RGB colours in [0, 1] (tab20, repeating)."""
+    from matplotlib import colormaps  # matplotlib (0.7 s, 40 MiB) only where it draws: not for rig_preview
+
     cmap = colormaps["tab20"]
     return np.array([cmap(i % 20)[:3] for i in range(n)])
 
@@ -84,6 +82,11 @@ def render_frames(
     -------
     list of T (height, width, 3) uint8 RGB images.
     """
+    # matplotlib (0.7 s, 40 MiB to import) only where it draws: a rig's preview.png does without it
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
+
     prm = default_options().preview if params is None else params
     size = tuple(prm.size if size is None else size)
     elev, azim = prm.view if view is None else view
@@ -216,9 +219,10 @@ def save_png(path: str | Path, frame: np.ndarray) -> Path:
 # --------------------------------------------------------------------------- z-buffer preview
 def rasterize(
     points: np.ndarray, faces: np.ndarray, size: tuple[int, int], colors: np.ndarray, shade: np.ndarray,
-    background=(1.0, 1.0, 1.0), chunk: int = 2_000_000,
+    background=(1.0, 1.0, 1.0), chunk: int = 100_000,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Draw triangles with a z-buffer: the nearest face at each pixel centre.
+    """Draw triangles with a z-buffer: the nearest face at each pixel centre (of faces at the
+    same depth, the last), whatever ``chunk`` is.
 
     Parameters
     ----------
@@ -226,7 +230,8 @@ def rasterize(
     faces : (F, 3) indices. size : (width, height) pixels.
     colors : (N, 3) RGB in [0, 1] per point (interpolated across each face).
     shade : (F,) brightness factor per face.
-    chunk : candidate pixels handled at once (memory bound).
+    chunk : candidate pixels handled at once (about 100 bytes each), and half the pixels of a
+        band of rows drawn at once (about 40 bytes each): the memory bound.
 
     Returns
     -------
@@ -243,42 +248,54 @@ def rasterize(
     hi = np.minimum(hi, [W - 1, H - 1])
     (x0, y0), (x1, y1), (x2, y2) = (tri[:, k, :2].T for k in range(3))
     area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
-    live = np.flatnonzero((hi >= lo).all(1) & (np.abs(area) > 1e-12))
+    drawable = (hi[:, 0] >= lo[:, 0]) & (np.abs(area) > 1e-12)
     nx = hi[:, 0] - lo[:, 0] + 1
-    counts = np.where(np.isin(np.arange(len(F)), live), nx * (hi[:, 1] - lo[:, 1] + 1), 0)
-    zbuf = np.full(W * H, -np.inf)
+    C, S = np.asarray(colors, float), np.asarray(shade, float)
+    img = np.empty((W * H, 3))
+    img[:] = np.asarray(background, float)
     fbuf = np.full(W * H, -1, np.int64)
-    bary = np.zeros((W * H, 3))
-    ends = np.cumsum(counts[live])
-    start = 0
-    while start < len(live):
-        stop = max(int(np.searchsorted(ends, (ends[start - 1] if start else 0) + chunk, "right")), start + 1)
-        fs = live[start:stop]
-        c = counts[fs]
-        f = np.repeat(fs, c)
-        local = np.arange(int(c.sum())) - np.repeat(np.cumsum(c) - c, c)
-        px = lo[f, 0] + local % nx[f]
-        py = lo[f, 1] + local // nx[f]
-        cx, cy = px + 0.5, py + 0.5
-        b1 = ((cx - x0[f]) * (y2[f] - y0[f]) - (x2[f] - x0[f]) * (cy - y0[f])) / area[f]
-        b2 = ((x1[f] - x0[f]) * (cy - y0[f]) - (cx - x0[f]) * (y1[f] - y0[f])) / area[f]
-        b0 = 1.0 - b1 - b2
-        inside = (b0 >= -1e-9) & (b1 >= -1e-9) & (b2 >= -1e-9)
-        f, px, py, b0, b1, b2 = f[inside], px[inside], py[inside], b0[inside], b1[inside], b2[inside]
-        z = b0 * tri[f, 0, 2] + b1 * tri[f, 1, 2] + b2 * tri[f, 2, 2]
-        pix = py * W + px
-        near = z > zbuf[pix]
-        order = np.flatnonzero(near)[np.argsort(z[near], kind="stable")]
-        # far to near: with repeated pixels numpy's assignment keeps the last (nearest) value
-        zbuf[pix[order]] = z[order]
-        fbuf[pix[order]] = f[order]
-        bary[pix[order]] = np.stack([b0[order], b1[order], b2[order]], 1)
-        start = stop
-    img = np.broadcast_to(np.asarray(background, float), (W * H, 3)).copy()
-    hit = fbuf >= 0
-    fh = fbuf[hit]
-    col = np.einsum("pk,pkc->pc", bary[hit], np.asarray(colors, float)[F[fh]])
-    img[hit] = np.clip(col * np.asarray(shade, float)[fh, None], 0.0, 1.0)
+    rows = max(1, min(H, 2 * chunk // max(W, 1)))
+    for r0 in range(0, H, rows):  # bands of rows, each with its own buffers (memory)
+        r1 = min(H, r0 + rows)
+        ylo, yhi = np.maximum(lo[:, 1], r0), np.minimum(hi[:, 1], r1 - 1)
+        live = np.flatnonzero(drawable & (yhi >= ylo))
+        counts = nx[live] * (yhi[live] - ylo[live] + 1)
+        zbuf = np.full((r1 - r0) * W, -np.inf)
+        fb = np.full((r1 - r0) * W, -1, np.int64)
+        bary = np.zeros(((r1 - r0) * W, 3))
+        ends = np.cumsum(counts)
+        start = 0
+        while start < len(live):
+            stop = int(np.searchsorted(ends, (ends[start - 1] if start else 0) + chunk, "right"))
+            stop = max(stop, start + 1)
+            fs, c = live[start:stop], counts[start:stop]
+            f = np.repeat(fs, c)
+            local = np.arange(int(c.sum())) - np.repeat(np.cumsum(c) - c, c)
+            px = lo[f, 0] + local % nx[f]
+            py = ylo[f] + local // nx[f]
+            cx, cy = px + 0.5, py + 0.5
+            b1 = ((cx - x0[f]) * (y2[f] - y0[f]) - (x2[f] - x0[f]) * (cy - y0[f])) / area[f]
+            b2 = ((x1[f] - x0[f]) * (cy - y0[f]) - (cx - x0[f]) * (y1[f] - y0[f])) / area[f]
+            b0 = 1.0 - b1 - b2
+            inside = (b0 >= -1e-9) & (b1 >= -1e-9) & (b2 >= -1e-9)
+            f, px, py, b0, b1, b2 = f[inside], px[inside], py[inside], b0[inside], b1[inside], b2[inside]
+            z = b0 * tri[f, 0, 2] + b1 * tri[f, 1, 2] + b2 * tri[f, 2, 2]
+            pix = (py - r0) * W + px
+            near = z >= zbuf[pix]  # a tie goes to the later face, as within a chunk: chunks do not matter
+            order = np.flatnonzero(near)[np.argsort(z[near], kind="stable")]
+            # far to near: with repeated pixels numpy's assignment keeps the last (nearest) value
+            zbuf[pix[order]] = z[order]
+            fb[pix[order]] = f[order]
+            bary[pix[order]] = np.stack([b0[order], b1[order], b2[order]], 1)
+            start = stop
+        hit = np.flatnonzero(fb >= 0)
+        fh = fb[hit]
+        Fh, B = F[fh], bary[hit]
+        col = B[:, 0, None] * C[Fh[:, 0]]  # corner by corner: no (pixels, 3, 3) temporary
+        col += B[:, 1, None] * C[Fh[:, 1]]
+        col += B[:, 2, None] * C[Fh[:, 2]]
+        img[r0 * W + hit] = np.clip(col * S[fh, None], 0.0, 1.0)
+        fbuf[r0 * W:r1 * W] = fb
     return img.reshape(H, W, 3), fbuf
 
 
@@ -350,7 +367,9 @@ def rig_preview(
         light /= np.linalg.norm(light)
         shade = 0.35 + 0.65 * np.abs(n @ light)
         img, _ = rasterize(screen(V), F, (W * ss, H * ss), vcol, shade)
-        im = Image.fromarray((img * 255).round().astype(np.uint8)).resize((W, H), Image.Resampling.BOX)
+        img *= 255  # in place: no float temporaries of the supersampled image
+        np.round(img, out=img)
+        im = Image.fromarray(img.astype(np.uint8)).resize((W, H), Image.Resampling.BOX)
         draw = ImageDraw.Draw(im)
         pj = screen(Jp)[:, :2] / ss
         for j in range(1, len(par)):

@@ -88,6 +88,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from ._cache import exported_call
 from ._x64 import float64
 from .errors import RefinementError
 from .geometry import next_pow2, point_segment_distance_jax
@@ -841,9 +842,14 @@ def refine_embedding(
     if not np.all(np.isfinite(joints0)):
         raise RefinementError(f"refinement of {skeleton.name!r}: the start joints are not finite")
     cfg = _config(params)
-    out, rep = _refine_jit(jnp.asarray(joints0), jnp.asarray(template), _weights_array(weights), field,
-                           _pad_for(medial_points, cfg), topology(parents, symmetric), cfg,
-                           differentiable=False)  # fmt: skip
+    # Through a jax.export kept on disk when the cache is on (rigjax._cache): a new process does
+    # not trace or lower the solver (about 1 s), and the result is the same computation.
+    out, rep = exported_call(
+        "refine", _refine_jit,
+        (jnp.asarray(joints0), jnp.asarray(template), _weights_array(weights), field,
+         _pad_for(medial_points, cfg)),
+        {"topo": topology(parents, symmetric), "cfg": cfg, "differentiable": False},
+    )  # fmt: skip
     rep = _report_to_python(rep)
     out = np.asarray(out)
     if not rep["finite"] or not np.all(np.isfinite(out)) or not math.isfinite(rep["energy_final"]):

@@ -3,9 +3,7 @@ and the correspondences of the rigged_more dev models."""
 
 import dataclasses
 import functools
-import sys
 import tomllib
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -27,9 +25,6 @@ from rigjax.spheres import (
     mirror_plane_x,
     small_components,
 )
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
-import bench_real  # noqa: E402
 
 OPTS = default_options()
 ORIGINAL = dataclasses.replace(
