@@ -7,7 +7,8 @@
 2. ``rig``: one ``rigjax rig Model9.obj ... Model16.obj --out DIR`` command (the 8 held-out Cosmic
    Blobs models; a speed measurement, not an accuracy one), wall time against the summed process
    times of the original's 8 runs (``reference/pinocchio/timings-2026-12-15.txt``: total + 0.15 s).
-3. ``eval``: ``rigjax eval --split dev`` on a LocalCluster of 1 and of 2 workers.
+3. ``eval``: ``rigjax eval --split dev`` (the dev models of ``rigged/`` and the hand-mapped
+   ``rigged_more/`` characters) on a LocalCluster of 1 and of 2 workers.
 
     .venv/bin/python benchmarks/bench_batch.py [--only refine rig eval] [--jobs 2] [--characters 4]
 
@@ -20,6 +21,7 @@ workers says little when others keep a core busy.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 import resource
@@ -166,16 +168,28 @@ def bench_rig(jobs: int, warm: bool) -> None:
     sys.stdout.flush()
 
 
+def _statuses(rows_path: Path) -> str:
+    """``N models: a ok, b skipped, c failed`` of an eval table (JSON lines)."""
+    rows = [json.loads(ln) for ln in rows_path.read_text().splitlines()] if rows_path.exists() else []
+    st = [str(r.get("status", "")) for r in rows]
+    ok, skipped = st.count("ok"), sum(s.startswith("skipped") for s in st)
+    return f"{len(rows)} models: {ok} ok, {skipped} skipped, {len(rows) - ok - skipped} failed"
+
+
 def bench_eval(warm: bool) -> None:
+    """``rigjax eval --split dev`` (the dev models of ``rigged/`` and the hand-mapped ``rigged_more/``,
+    :func:`rigjax.evaluate.split_models`) on a LocalCluster of 1, then 2 workers."""
     times = {}
-    for n in (1, 2):
-        cmd = RIGJAX + ["eval", "--split", "dev", "--scheduler", f"local:{n}"]
-        if warm:  # each worker count once before timing it
-            _run(cmd)
-        times[n], rc, cpu, load = _timed(cmd)
-        print(f"rigjax eval --split dev --scheduler local:{n}: {times[n]:.1f} s (exit {rc}), "
-              f"{cpu:.1f} CPU s, {load}")
-        sys.stdout.flush()
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in (1, 2):
+            cmd = RIGJAX + ["eval", "--split", "dev", "--scheduler", f"local:{n}"]
+            if warm:  # each worker count once before timing it
+                _run(cmd)
+            rows = Path(tmp) / f"rows{n}.jsonl"
+            times[n], rc, cpu, load = _timed(cmd + ["--out", str(rows)])
+            print(f"rigjax eval --split dev --scheduler local:{n}: {times[n]:.1f} s (exit {rc}), "
+                  f"{cpu:.1f} CPU s, {load}; {_statuses(rows)}")
+            sys.stdout.flush()
     print(f"  speed-up with 2 workers: {times[1] / times[2]:.2f}x (goal >= 1.7x)")
 
 

@@ -39,60 +39,26 @@ import numpy as np
 
 import rigjax
 from rigjax._cache import enable_compilation_cache
-from rigjax._config import packaged, read_toml, splits
 from rigjax.errors import RigError
-from rigjax.evaluate import (
-    END_JOINTS,
-    TEMPLATE_OF_CLASS,
-    end_errors,
-    evaluate_rig,
-    load_auto_ground_truth,
-    load_ground_truth,
-    load_modelsresource_case,
-    modelsresource_cases,
-    sources_table,
-)
+from rigjax.evaluate import END_JOINTS, end_errors, evaluate_rig, split_ground_truth
+from rigjax.evaluate import split_models as evaluate_split_models
 
 ROOT = Path(__file__).resolve().parent.parent
 SHARED = ROOT.parent / "shared"
 
-SPLIT_CORPORA = {k: tuple(splits()[k].get("corpora", ())) for k in ("dev", "test")}  # configs/splits.toml
-MR = "modelsresource/"
-
 
 def split_models(split: str, with_rigged_test: bool = False) -> list[str]:
-    """Models of the split. dev: those with a correspondence config and a template. test: the
-    humanoids / quadrupeds of ``rigged_test/`` and ``modelsresource/<id>`` for the cases with a template
-    and a ground-truth skeleton (plus, with ``with_rigged_test``, the hand-mapped test models of
-    ``rigged/``)."""
-    rigged = set(splits()[split].get("rigged", []))
-    out = []
-    for path in sorted(packaged("correspondence").glob("*.toml")):
-        cfg = read_toml(path)
-        corpus = cfg.get("corpus", "rigged")
-        if not cfg.get("template"):
-            continue
-        if split == "test" and not with_rigged_test:
-            continue
-        if corpus in SPLIT_CORPORA[split] or (corpus == "rigged" and path.stem in rigged):
-            out.append(path.stem)
-    if split == "test":
-        table = sources_table(SHARED / "corpus" / "rigged_test")
-        out += sorted(m for m, row in table.items() if TEMPLATE_OF_CLASS.get(row["class"]) in END_JOINTS)
-        for c in modelsresource_cases(SHARED / "corpus" / "modelsresource"):
-            if c.get("template") in END_JOINTS and c.get("gt_skeleton"):
-                out.append(MR + str(c["id"]))
-    return out
+    """Models of the split with a template (:func:`rigjax.evaluate.split_models`). dev: every
+    correspondence config of ``rigged_more/`` and of the dev models of ``rigged/``. test: the
+    humanoids / quadrupeds of ``rigged_test/`` and ``modelsresource/<id>`` for the cases with a
+    template and a ground-truth skeleton (plus, with ``with_rigged_test``, the hand-mapped test
+    models of ``rigged/``)."""
+    return evaluate_split_models(split, SHARED, rigged=split == "dev" or with_rigged_test, templated=True)
 
 
 def ground_truth(model: str):
     """The ground truth of a split model (hand-written map, or automatic for the test corpora)."""
-    if model.startswith(MR):
-        return load_modelsresource_case(model[len(MR):], SHARED / "corpus" / "modelsresource")
-    cfg_path = packaged("correspondence", model + ".toml")
-    if cfg_path.exists():
-        return load_ground_truth(model, SHARED / "corpus" / read_toml(cfg_path).get("corpus", "rigged"))
-    return load_auto_ground_truth(model, SHARED / "corpus" / "rigged_test")
+    return split_ground_truth(model, SHARED)
 
 
 def verdict_text(report: dict) -> str:

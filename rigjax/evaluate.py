@@ -42,7 +42,7 @@ __all__ = [
     "GroundTruth", "shared_root", "rigged_corpus", "correspondence_config", "load_ground_truth",
     "sources_table", "load_auto_ground_truth", "read_rignet_skeleton", "modelsresource_cases",
     "load_modelsresource_case", "read_obj_vertices", "evaluate_rig", "end_errors", "END_JOINTS",
-    "format_table", "run_eval",
+    "format_table", "split_models", "split_ground_truth", "run_eval",
     # re-exported from rigjax.metrics
     "sample_bones", "cd_j2j", "cd_j2b", "cd_b2b", "mapped_joint_error", "filter_weights",
     "bone_carrier_distance", "skin_metrics",
@@ -587,18 +587,128 @@ def format_table(rows: list[dict]) -> str:
     Each row is ``{"model": str, "status": "ok" | message, **evaluate_rig(...)}``; metrics a
     failed row lacks print as ``-`` and its status shows the failure.
     """
-    head = f"{'model':<20s} {'CD-J2J':>6s} {'J2B':>6s} {'B2B':>6s} {'mapped':>6s} " \
+    w = max([20] + [len(str(r.get("model", "?"))) for r in rows])  # the longest name sets the column
+    head = f"{'model':<{w}s} {'CD-J2J':>6s} {'J2B':>6s} {'B2B':>6s} {'mapped':>6s} " \
            f"{'skinP':>6s} {'skinR':>6s} {'L1':>6s}  status"
     lines = [head, "-" * len(head)]
     for r in rows:
         mapped = (r.get("mapped") or {}).get("mean")
         skin = r.get("skin") or {}
         lines.append(
-            f"{str(r.get('model', '?')):<20s} {_fmt(r.get('cd_j2j'))} {_fmt(r.get('cd_j2b'))} "
+            f"{str(r.get('model', '?')):<{w}s} {_fmt(r.get('cd_j2j'))} {_fmt(r.get('cd_j2b'))} "
             f"{_fmt(r.get('cd_b2b'))} {_fmt(mapped)} {_fmt(skin.get('precision'), '6.3f')} "
             f"{_fmt(skin.get('recall'), '6.3f')} {_fmt(skin.get('avg_l1'), '6.3f')}  {r.get('status', 'ok')}"
         )
     return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- the models of a split
+
+
+def _configs() -> dict[str, dict[str, Any]]:
+    """{model: config} of every packaged ``configs/correspondence/*.toml``, sorted by model."""
+    return {p.stem: read_toml(p) for p in sorted(packaged("correspondence").glob("*.toml"))}
+
+
+def _corpus_of(config: dict[str, Any]) -> str:
+    return str(config.get("corpus", "rigged"))
+
+
+def _auto_corpora(configs: dict[str, dict[str, Any]]) -> list[str]:
+    """The corpora of every split that no correspondence config names: their ground truths get an
+    automatic joint map (``cases.json`` cases or the ``SOURCES.md`` table)."""
+    named = {_corpus_of(c) for c in configs.values()}
+    return [c for s in splits().values() for c in s.get("corpora", []) if c not in named]
+
+
+def split_models(
+    split: str, shared: str | Path | None = None, *, rigged: bool = True, templated: bool = False
+) -> list[str]:
+    """The ground-truth models of a split (``configs/splits.toml``), named as
+    :func:`split_ground_truth` loads them.
+
+    Parameters
+    ----------
+    split : ``"dev"`` or ``"test"``. shared : the shared data root (see :func:`shared_root`); read
+        only for a corpus without correspondence configs (``rigged_test``, ``modelsresource``).
+    rigged : include the split's models of ``rigged/`` (``[split] rigged``). templated : of those, only
+        the ones whose correspondence config names a template (else all; one without a config has none).
+
+    Returns
+    -------
+    Model names, in this order: those with a correspondence config and a template (the ``rigged``
+    ones and every one whose ``corpus`` is among the split's ``corpora``), sorted; the split's other
+    ``rigged/`` models (``templated`` False; ``splits.toml`` order); then, for each of the split's
+    corpora that no config names, its humanoids and quadrupeds (``SOURCES.md`` class; the folder
+    name) or, for a corpus with a ``cases.json``, its cases with a template and a ground-truth
+    skeleton (``<corpus>/<id>``).
+    """
+    all_splits = splits()
+    if split not in all_splits:
+        raise ConfigError(f"configs/splits.toml: no split {split!r}")
+    sp = all_splits[split]
+    configs = _configs()
+    corpora = list(sp.get("corpora", []))
+    mine = set(sp.get("rigged", [])) if rigged else set()
+    out = [m for m, c in configs.items()
+           if c.get("template") and (_corpus_of(c) in corpora or (_corpus_of(c) == "rigged" and m in mine))]
+    if rigged and not templated:
+        out += [m for m in sp.get("rigged", []) if m not in out]
+    auto = [c for c in corpora if c in _auto_corpora(configs)]
+    root = shared_root(shared) / "corpus" if auto else None
+    for corpus in auto:
+        folder = root / corpus
+        if (folder / "cases.json").exists():
+            out += [f"{corpus}/{c['id']}" for c in modelsresource_cases(folder)
+                    if c.get("template") in END_JOINTS and c.get("gt_skeleton")]
+        else:
+            table = sources_table(folder)
+            out += sorted(m for m, row in table.items() if TEMPLATE_OF_CLASS.get(row["class"]) in END_JOINTS)
+    return out
+
+
+def _locate(model: str, corpus_root: Path) -> tuple[str, Path, str]:
+    """(kind, corpus folder, name) of a :func:`split_models` name: kind ``case`` (a ``cases.json``
+    case), ``auto`` (a ``SOURCES.md`` model), ``config`` (a correspondence config) or ``plain`` (a
+    ``rigged/`` folder without one)."""
+    corpus, _, name = model.rpartition("/")
+    if corpus:
+        folder = corpus_root / corpus
+        return ("case" if (folder / "cases.json").exists() else "auto"), folder, name
+    configs = _configs()
+    if model in configs:
+        return "config", corpus_root / _corpus_of(configs[model]), model
+    if (corpus_root / "rigged" / model).is_dir():
+        return "plain", corpus_root / "rigged", model
+    for corpus in _auto_corpora(configs):
+        if (corpus_root / corpus / model).is_dir():
+            return "auto", corpus_root / corpus, model
+    raise ConfigError(f"{model}: no correspondence config and no such folder in {corpus_root}")
+
+
+def split_ground_truth(
+    model: str, shared: str | Path | None = None, *, params: EvalParams | None = None
+) -> GroundTruth:
+    """The ground truth of a :func:`split_models` name: :func:`load_ground_truth` for a model with a
+    correspondence config or a ``rigged/`` folder, :func:`load_modelsresource_case` for
+    ``<corpus>/<id>`` with a ``cases.json``, else :func:`load_auto_ground_truth` (a corpus no config
+    names). shared : the shared data root (:func:`shared_root`); params : as :func:`load_ground_truth`."""
+    kind, folder, name = _locate(model, shared_root(shared) / "corpus")
+    if kind == "case":
+        return load_modelsresource_case(name, folder)
+    if kind == "auto":
+        return load_auto_ground_truth(name, folder, params=params)
+    return load_ground_truth(name, folder, params=params)
+
+
+def _model_size(model: str, corpus_root: Path) -> int:
+    """Bytes of a split model's mesh files (0 if none found): its rigging's cost, roughly."""
+    try:
+        kind, folder, name = _locate(model, corpus_root)
+    except ConfigError:
+        return 0
+    paths = folder.glob(f"{name}_*.obj") if kind == "case" else (folder / name).glob("*.bind.obj")
+    return sum(p.stat().st_size for p in paths)
 
 
 def _row_summary(row: dict) -> dict:
@@ -608,16 +718,18 @@ def _row_summary(row: dict) -> dict:
 
 def _eval_model(task) -> dict[str, Any]:
     """One model of :func:`run_eval` (a top-level function: it runs in a worker too):
-    ``(model, corpus, skeleton, config, eval params)`` -> its table row."""
-    model, corpus, skeleton, config, eval_params = task
+    ``(model, shared root, skeleton, config, eval params)`` -> its table row."""
+    model, shared, skeleton, config, eval_params = task
     row: dict[str, Any] = {"model": model}
     try:
-        gt = load_ground_truth(model, corpus, params=eval_params)
+        gt = split_ground_truth(model, shared, params=eval_params)
         sk = skeleton or gt.template
         if sk is None:
             row["status"] = "skipped: no template (no correspondence config)"
             return row
-        r = pipeline.rig(gt.mesh_path, sk, config=config, rotate=gt.input_rotation)
+        # Upright as the correspondence says: its rotation, or the frame as given (no automatic search).
+        R = np.eye(3) if gt.input_rotation is None else gt.input_rotation
+        r = pipeline.rig(gt.mesh_path, sk, config=config, rotate=R)
         weights = np.asarray(r.weights, dtype=np.float64)
         idx = np.asarray(r.mesh.input_to_mesh, dtype=np.int64)
         pw = np.where(idx[:, None] >= 0, weights[np.maximum(idx, 0)], 0.0)
@@ -638,18 +750,22 @@ def run_eval(
     jobs: int | None = 1,
     scheduler=None,
 ) -> int:
-    """Rig every ground-truth model of a split (``configs/splits.toml`` ``[split] rigged``) and
-    print the metric table on stdout (``rigjax eval``).
+    """Rig every ground-truth model of a split (:func:`split_models`: its ``rigged/`` models and
+    every model of its corpora) and print the metric table on stdout (``rigjax eval``).
 
     Parameters
     ----------
-    split : ``"dev"`` or ``"test"``. skeleton : template for every model (default: each model's
-        correspondence template; a model with neither is skipped). config : user TOML (weights and
-        stage sections, :func:`rigjax.params.load_options`), passed to :func:`rigjax.pipeline.rig`;
-        its ``[eval]`` section sets the metrics' parameters. out : optional path of the table of
-        every row (:func:`rigjax.batch.write_table`): ``.parquet`` (needs pyarrow), ``.jsonl``
-        (JSON lines), any other name a JSON list. shared : the shared data root (default
-        ``$RIGJAX_SHARED``, else ``../shared`` of the working directory: a development checkout).
+    split : ``"dev"`` (the dev models of ``rigged/`` and the hand-mapped ``rigged_more/``) or
+        ``"test"`` (the test models of ``rigged/``, the humanoids and quadrupeds of ``rigged_test/``
+        and the ``modelsresource/`` cases, automatic joint maps). skeleton : template for every
+        model (default: each model's correspondence template; a model with neither is skipped);
+        each is rigged upright as its correspondence says (``input_rotation``, else as given).
+        config : user TOML (weights and stage sections, :func:`rigjax.params.load_options`), passed
+        to :func:`rigjax.pipeline.rig`; its ``[eval]`` section sets the metrics' parameters.
+        out : optional path of the table of every row (:func:`rigjax.batch.write_table`):
+        ``.parquet`` (needs pyarrow), ``.jsonl`` (JSON lines), any other name a JSON list.
+        shared : the shared data root (default ``$RIGJAX_SHARED``, else ``../shared`` of the working
+        directory: a development checkout).
         jobs, scheduler : where the models are rigged (:func:`rigjax.batch.run_tasks`, the biggest
         meshes first): default here, one after another; ``jobs=None`` one worker process per core;
         ``scheduler`` a Dask address or ``"local:N"``.
@@ -659,12 +775,9 @@ def run_eval(
     int: 0 when every model was rigged and evaluated, 1 when some row failed.
     """
     opts = load_options(config)  # validates the file before anything is rigged
-    corpus = rigged_corpus(shared, dev_fallback=True)
-    sp = splits()
-    if split not in sp:
-        raise ConfigError(f"configs/splits.toml: no split {split!r}")
-    models = list(sp[split].get("rigged", []))
-    tasks = [(model, corpus, skeleton, config, opts.eval) for model in models]
+    root = shared_root(shared, dev_fallback=True)
+    models = split_models(split, root)
+    tasks = [(model, root, skeleton, config, opts.eval) for model in models]
     rows: list[dict[str, Any]] = [{"model": m} for m in models]
     if out is not None and Path(out).suffix.lower() == ".parquet" and not batch.parquet_available():
         raise RigError(f"{out}: writing Parquet needs pyarrow: pip install 'rigjax[parquet]' "
@@ -672,7 +785,7 @@ def run_eval(
     done = batch.run_tasks(
         _eval_model, tasks, jobs=jobs, scheduler=scheduler,
         on_error=lambda t, message: {"model": t[0], "status": f"FAILED {message}"},
-        cost=lambda t: _model_size(t[1] / t[0]),  # the biggest meshes first: the workers end together
+        cost=lambda t: _model_size(t[0], t[1] / "corpus"),  # the biggest meshes first: workers end together
     )
     for i, row in tqdm(done, total=len(tasks), desc=f"eval {split}", unit="model", file=sys.stderr):
         rows[i] = row
@@ -684,7 +797,3 @@ def run_eval(
                           kind=kind if kind in batch.TABLE_SUFFIXES else ".json")  # any other: JSON
     return 1 if failed else 0
 
-
-def _model_size(folder: Path) -> int:
-    """Bytes of a ground-truth folder's ``*.bind.obj`` meshes (0 if none): its rigging's cost, roughly."""
-    return sum(p.stat().st_size for p in folder.glob("*.bind.obj"))

@@ -104,22 +104,21 @@ def test_costliest_tasks_start_first_and_indices_map_back(monkeypatch):
 
 def test_eval_table_formats_and_order(monkeypatch, tmp_path, capsys):
     pq = pytest.importorskip("pyarrow.parquet")
-    corpus = tmp_path / "corpus"
+    corpus = tmp_path / "corpus" / "rigged"
     sizes = {"small": 10, "big": 1000, "none": 0, "mid": 100}
     for m, n in sizes.items():
         (corpus / m).mkdir(parents=True)
         if n:
             (corpus / m / f"{m}.bind.obj").write_text("v 0 0 0\n" * n)
     monkeypatch.setattr(ev, "splits", lambda: {"dev": {"rigged": list(sizes)}})
-    monkeypatch.setattr(ev, "rigged_corpus", lambda shared=None, dev_fallback=False: corpus)
     monkeypatch.setattr(ev, "_eval_model", lambda t: {"model": t[0], "status": "ok", "cd_j2j": len(t[0])})
     calls = []
     monkeypatch.setattr(batch, "_pool_results", _recording_pool(calls))
-    assert ev.run_eval("dev", out=tmp_path / "rows.parquet", jobs=2) == 0
+    assert ev.run_eval("dev", out=tmp_path / "rows.parquet", jobs=2, shared=tmp_path) == 0
     assert [t[0] for t in calls[0]] == ["big", "mid", "small", "none"]
     rows = pq.read_table(tmp_path / "rows.parquet").to_pylist()
     assert rows == [{"model": m, "status": "ok", "cd_j2j": len(m)} for m in sizes]  # split order
-    assert ev.run_eval("dev", out=tmp_path / "rows.jsonl", jobs=1) == 0
+    assert ev.run_eval("dev", out=tmp_path / "rows.jsonl", jobs=1, shared=tmp_path) == 0
     lines = (tmp_path / "rows.jsonl").read_text().splitlines()
     assert [json.loads(ln) for ln in lines] == rows
     capsys.readouterr()

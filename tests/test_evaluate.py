@@ -140,15 +140,19 @@ def test_run_eval_rows_and_failures(monkeypatch, capsys, tmp_path):
     from rigjax import pipeline
 
     gt = _synthetic_gt()
-    monkeypatch.setattr(ev, "splits", lambda: {"dev": {"rigged": ["good", "bad", "odd"]}})
+    tilt = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])
+    monkeypatch.setattr(ev, "splits", lambda: {"dev": {"rigged": ["good", "bad", "odd", "tilted"]}})
 
-    def fake_gt(model, corpus=None, params=None):
+    def fake_gt(model, shared=None, params=None):
         if model == "odd":
             return ev.GroundTruth(**{**gt.__dict__, "model": "odd", "template": None})
+        if model == "tilted":
+            return ev.GroundTruth(**{**gt.__dict__, "model": "tilted", "input_rotation": tilt})
         return gt
 
     def fake_rig(mesh, skeleton, config=None, rotate=None):
         assert skeleton == "human"
+        fake_rig.rotations.append(np.asarray(rotate))
         if fake_rig.calls == 1:
             fake_rig.calls += 1
             raise EmbeddingError("no embedding fits")
@@ -161,17 +165,102 @@ def test_run_eval_rows_and_failures(monkeypatch, capsys, tmp_path):
                                mesh=SimpleNamespace(input_to_mesh=idx))
 
     fake_rig.calls = 0
-    monkeypatch.setattr(ev, "load_ground_truth", fake_gt)
+    fake_rig.rotations = []
+    monkeypatch.setattr(ev, "split_ground_truth", fake_gt)
     monkeypatch.setattr(pipeline, "rig", fake_rig)
     out = tmp_path / "rows.json"
-    rc = ev.run_eval("dev", out=out)
+    rc = ev.run_eval("dev", out=out, shared=tmp_path)
     text = capsys.readouterr().out
     assert rc == 1
     assert "FAILED EmbeddingError: no embedding fits" in text and "skipped" in text
     rows = json.loads(out.read_text())
-    assert [r["status"] for r in rows][0] == "ok"
+    assert [r["model"] for r in rows] == ["good", "bad", "odd", "tilted"]
+    assert [r["status"] for r in rows][0] == "ok" and rows[3]["status"] == "ok"
     assert rows[0]["cd_j2j"] == pytest.approx(5.0)  # 0.1 / L=2 in %
     assert rows[0]["skin"]["n_valid_vertices"] == 20
+    # upright as the correspondence says: its rotation, else the frame as given (no frame search)
+    assert len(fake_rig.rotations) == 3
+    np.testing.assert_array_equal(fake_rig.rotations[0], np.eye(3))
+    np.testing.assert_array_equal(fake_rig.rotations[2], tilt)
+
+
+def _write_test_corpora(root):
+    """A shared root with a fake ``rigged_test/SOURCES.md`` and ``modelsresource/cases.json``."""
+    rt = root / "corpus" / "rigged_test"
+    rt.mkdir(parents=True)
+    (rt / "SOURCES.md").write_text(
+        "# models\n\n| folder | class | facing / up | notes |\n|---|---|---|---|\n"
+        "| `zed_walker` | humanoid | +Z / +Y | x |\n| `bug` | insect | +Z / +Y | x |\n"
+        "| `ant_dog` | quadruped | +X / +Z | x |\n"
+    )
+    for m in ("zed_walker", "bug", "ant_dog"):
+        (rt / m).mkdir()
+    mr = root / "corpus" / "modelsresource"
+    mr.mkdir()
+    cases = [
+        {"id": "7", "template": "human", "gt_skeleton": "7_gt_skeleton.txt", "file": "7_ori.obj"},
+        {"id": "8", "template": "none", "gt_skeleton": "8_gt_skeleton.txt", "file": "8_ori.obj"},
+        {"id": "9", "template": "quadruped", "file": "9_ori.obj"},  # no ground-truth skeleton
+        {"id": "10", "template": "quadruped", "gt_skeleton": "10_gt_skeleton.txt", "file": "10_ori.obj"},
+    ]
+    (mr / "cases.json").write_text(json.dumps({"cases": cases}))
+    (mr / "7_ori.obj").write_text("v 0 0 0\n" * 50)
+
+
+def _configs_by_corpus():
+    """{corpus: sorted models with a template}, read straight from the packaged config files."""
+    out = {}
+    for p in sorted(packaged("correspondence").glob("*.toml")):
+        cfg = tomllib.loads(p.read_text())
+        if cfg.get("template"):
+            out.setdefault(cfg.get("corpus", "rigged"), []).append(p.stem)
+    return out
+
+
+def test_split_models_dev_needs_no_shared_data(monkeypatch):
+    monkeypatch.delenv("RIGJAX_SHARED", raising=False)
+    split = tomllib.loads((ROOT / "configs" / "splits.toml").read_text())["dev"]
+    by = _configs_by_corpus()
+    hand = sorted([m for m in by["rigged"] if m in split["rigged"]] + by["rigged_more"])
+    assert len(by["rigged_more"]) == 24
+    assert ev.split_models("dev", templated=True) == hand
+    every = ev.split_models("dev")  # the default: the template-less rigged/ models too, last
+    assert every == hand + [m for m in split["rigged"] if m not in hand]
+    assert {"spider", "rigged_simple"} <= set(every) and len(every) == len(hand) + 2
+    assert ev.split_models("dev", rigged=False) == by["rigged_more"]
+    with pytest.raises(ConfigError, match="no split"):
+        ev.split_models("train")
+
+
+def test_split_models_test_corpora(tmp_path):
+    _write_test_corpora(tmp_path)
+    split = tomllib.loads((ROOT / "configs" / "splits.toml").read_text())["test"]
+    rigged = [m for m in _configs_by_corpus()["rigged"] if m in split["rigged"]]
+    auto = ["ant_dog", "zed_walker", "modelsresource/7", "modelsresource/10"]
+    assert ev.split_models("test", tmp_path) == rigged + auto
+    assert ev.split_models("test", tmp_path, rigged=False, templated=True) == auto
+    with pytest.raises(ConfigError, match="SOURCES.md"):
+        ev.split_models("test", tmp_path / "elsewhere")
+
+
+def test_split_ground_truth_dispatch(monkeypatch, tmp_path):
+    """Each kind of split name goes to its loader with its corpus folder; the costs see its mesh."""
+    _write_test_corpora(tmp_path)
+    (tmp_path / "corpus" / "rigged" / "spider").mkdir(parents=True)
+    calls = []
+    monkeypatch.setattr(ev, "load_modelsresource_case", lambda c, f: calls.append(("case", c, f)))
+    monkeypatch.setattr(ev, "load_auto_ground_truth", lambda m, f, params=None: calls.append(("auto", m, f)))
+    monkeypatch.setattr(ev, "load_ground_truth", lambda m, f, params=None: calls.append(("gt", m, f)))
+    c = tmp_path / "corpus"
+    for name in ("modelsresource/7", "ant_dog", "rigged_test/bug", "fox", "quaternius_cat_2017", "spider"):
+        ev.split_ground_truth(name, tmp_path)
+    assert calls == [("case", "7", c / "modelsresource"), ("auto", "ant_dog", c / "rigged_test"),
+                     ("auto", "bug", c / "rigged_test"), ("gt", "fox", c / "rigged"),
+                     ("gt", "quaternius_cat_2017", c / "rigged_more"), ("gt", "spider", c / "rigged")]
+    with pytest.raises(ConfigError, match="no such folder"):
+        ev.split_ground_truth("nobody", tmp_path)
+    assert ev._model_size("modelsresource/7", c) == len("v 0 0 0\n" * 50)
+    assert ev._model_size("nobody", c) == 0
 
 
 # ----------------------------------------------------------------------------- configs
@@ -301,13 +390,17 @@ def test_reference_skin_metrics_own_mapping(case):
 
 
 def test_run_eval_dev_split_with_reference_rigs(monkeypatch, capsys):
-    """The runner on the real dev split, its rigger replaced by the original's outputs."""
+    """The runner on the real dev split (rigged/ dev models and rigged_more/), its rigger replaced by
+    the original's outputs where there are some."""
     from rigjax import pipeline
 
     require_shared("corpus", "rigged")
+    require_shared("corpus", "rigged_more")
     refs = {m: _reference(m) for m in ("cesium_man", "fox")}
+    rotations = {}
 
     def fake_rig(mesh, skeleton, config=None, rotate=None):
+        rotations[mesh.parent.name] = np.asarray(rotate)
         for _ref, gt, pj, pp, names, PW in refs.values():
             if mesh == gt.mesh_path:
                 assert skeleton == gt.template
@@ -318,10 +411,18 @@ def test_run_eval_dev_split_with_reference_rigs(monkeypatch, capsys):
     monkeypatch.setattr(pipeline, "rig", fake_rig)
     assert ev.run_eval("dev", shared=SHARED) == 1
     lines = {ln.split()[0]: ln for ln in capsys.readouterr().out.splitlines()[2:]}
-    assert set(lines) == {"cesium_man", "male_base_mesh", "fox", "quaternius_wolf", "rigged_simple", "spider"}
+    more = _configs_by_corpus()["rigged_more"]
+    assert set(lines) == {"cesium_man", "male_base_mesh", "fox", "quaternius_wolf", "rigged_simple",
+                          "spider", *more}
+    assert len(lines) == 30 and len(rotations) == 28  # the two without a template are not rigged
     for m, (ref, *_rest) in refs.items():
         assert lines[m].split()[1] == f"{ref['cd_j2j']:.2f}" and lines[m].endswith("ok")
     assert "FAILED EmbeddingError" in lines["quaternius_wolf"] and "skipped" in lines["spider"]
+    assert all("FAILED EmbeddingError" in lines[m] for m in more)
+    for m, corpus in (("male_base_mesh", RIGGED), ("fox", RIGGED), (more[0], CORPUS / "rigged_more")):
+        gt = ev.load_ground_truth(m, corpus)  # each upright as its correspondence says
+        want = np.eye(3) if gt.input_rotation is None else gt.input_rotation
+        np.testing.assert_array_equal(rotations[gt.mesh_path.parent.name], want)
 
 
 def test_input_rotation_axis_degrees_matches_matrix(tmp_path, monkeypatch):
