@@ -21,11 +21,11 @@ from typing import Any
 
 import numpy as np
 
-from .._config import packaged, read_toml, splits
+from .._config import splits
 from .._x64 import float64
 from ..batch import run_tasks
 from ..errors import ConfigError
-from ..evaluate import correspondence_config, load_ground_truth, rigged_corpus, shared_root
+from ..evaluate import correspondence_config, load_ground_truth, rigged_corpus, shared_root, split_models
 from ..graph import graph_from_edges
 from ..mesh import load_mesh, mesh_from_arrays
 from ..params import default_options
@@ -198,15 +198,9 @@ def _rigged_corpus_name(name: str) -> str:
 
 def dev_rigged_models() -> list[str]:
     """Every dev artist rig with a template: the dev models of ``rigged/`` (``configs/splits.toml``) and
-    every ``configs/correspondence/*.toml`` with ``corpus = "rigged_more"``, sorted."""
-    dev = set(splits().get("dev", {}).get("rigged", []))
-    out = []
-    for path in sorted(packaged("correspondence").glob("*.toml")):
-        cfg = read_toml(path)
-        corpus = cfg.get("corpus", "rigged")
-        if cfg.get("template") and (corpus == "rigged_more" or (corpus == "rigged" and path.stem in dev)):
-            out.append(path.stem)
-    return out
+    every hand-mapped model of the dev corpora (``rigged_more``), sorted
+    (:func:`rigjax.evaluate.split_models` ``("dev", templated=True)``)."""
+    return split_models("dev", templated=True)
 
 
 def _subtree_skin_centroid(gt, gname: str) -> np.ndarray | None:
