@@ -15,6 +15,7 @@ import json
 import os
 import sys
 from dataclasses import dataclass, field
+from functools import cache
 from pathlib import Path
 from typing import Any
 
@@ -605,8 +606,10 @@ def format_table(rows: list[dict]) -> str:
 # --------------------------------------------------------------------------- the models of a split
 
 
+@cache
 def _configs() -> dict[str, dict[str, Any]]:
-    """{model: config} of every packaged ``configs/correspondence/*.toml``, sorted by model."""
+    """{model: config} of every packaged ``configs/correspondence/*.toml``, sorted by model (read once
+    per process: every model's lookup needs them all). Callers must not modify it."""
     return {p.stem: read_toml(p) for p in sorted(packaged("correspondence").glob("*.toml"))}
 
 

@@ -29,7 +29,7 @@ from .mesh import Mesh, load_mesh, mesh_from_arrays, write_obj
 from .motion import load_motion
 from .orient import frame_check, frame_rotation, orient, screen
 from .params import EmbeddingParams, Options, load_options
-from .placement import load_placement, place_joints, side_signs
+from .placement import load_placement, place_inside
 from .refine import refine_embedding
 from .search import discrete_embed
 from .skeleton import Skeleton, load_skeleton, reduce_skeleton
@@ -712,33 +712,22 @@ def _embed(m: Mesh, skel: Skeleton, opts: Options, hints, beam_width, refine, st
 
 def _place(joints_n: np.ndarray, skel: Skeleton, field, m: Mesh, params) -> tuple[np.ndarray, dict]:
     """The learned placement of refined joints (normalized, ``m``'s frame = the template's), kept
-    inside the volume. The report holds each joint's depth in input units (what learning needs).
+    inside the volume (:func:`rigjax.placement.place_inside`). The report holds each joint's depth
+    in input units (what learning needs).
 
     Only the joints move: bone heat still runs on the refined bones. The placement moves the leaf
     joints most (the head to the skull base, a foot to the ankle), and bone heat weighs each vertex by
     its distance to the bones: a bone ending at the ankle would no longer reach the toes.
     """
-    depth = np.maximum(-np.asarray(field.value(joints_n)), 0.0)
-    rep: dict[str, Any] = {"enabled": params.enabled, "applied": False,
-                           "depth": (depth / m.scale).tolist()}
     C = load_placement(skel, params.tables.get(skel.name)) if params.enabled else None
     if C is None:
-        return joints_n, rep
-    if not params.leaves:
-        C = np.where(np.isin(np.arange(skel.n_joints), skel.parents)[:, None], C, 0.0)
-    placed = np.asarray(place_joints(joints_n, skel.parents, depth, np.eye(3), side_signs(skel), C))
-    delta = placed - joints_n
-    t = np.ones(len(joints_n))
-    for step in range(params.inside_steps + 1):  # halve the offset of joints the placement put outside
-        outside = np.asarray(field.value(joints_n + t[:, None] * delta)) > 0
-        if not outside.any():
-            break
-        t = np.where(outside, 0.0 if step == params.inside_steps else 0.5 * t, t)  # last: not moved
-    placed = joints_n + t[:, None] * delta
-    moved = np.linalg.norm(placed - joints_n, axis=1) / m.scale
-    rep.update(applied=True, moved_max=float(moved.max()), moved_mean=float(moved.mean()),
-               pulled_inside=int((t < 1).sum()))
-    return placed, rep
+        depth = np.maximum(-np.asarray(field.value(joints_n)), 0.0)
+        return joints_n, {"enabled": params.enabled, "applied": False, "depth": (depth / m.scale).tolist()}
+    placed, rep = place_inside(joints_n, skel, C, field.value, params.inside_steps, params.leaves)
+    moved = rep["moved"] / m.scale
+    return placed, {"enabled": True, "applied": True, "depth": (rep["depth"] / m.scale).tolist(),
+                    "moved_max": float(moved.max()), "moved_mean": float(moved.mean()),
+                    "pulled_inside": rep["pulled_inside"]}
 
 
 @float64

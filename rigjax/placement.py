@@ -41,8 +41,8 @@ from .errors import ConfigError
 from .skeleton import Skeleton
 
 __all__ = [
-    "BASIS_NAMES", "PlacementExample", "placement_basis", "place_joints", "placement_loss", "fit_placement",
-    "load_placement", "placement_table", "side_signs",
+    "BASIS_NAMES", "PlacementExample", "placement_basis", "apply_placement", "place_joints", "place_inside",
+    "placement_loss", "fit_placement", "load_placement", "placement_table", "side_signs",
 ]
 
 #: The five placement directions, in coefficient order.
@@ -87,13 +87,51 @@ def placement_basis(joints, parents: Sequence[int], depth, axes, side) -> jnp.nd
     return jnp.stack([bone_in, bone_out, up, forward, outward], axis=-1)
 
 
+def apply_placement(joints, basis, coefficients):
+    """(J, 3) ``joints + basis @ coefficients``: joints (J, 3), basis (J, 3, K), coefficients (J, K)."""
+    return joints + jnp.einsum("jck,jk->jc", basis, coefficients)
+
+
 def place_joints(joints, parents: Sequence[int], depth, axes, side, coefficients) -> jnp.ndarray:
     """(J, 3) the placed joints ``joints + basis @ coefficients`` (see the module docstring).
 
     ``coefficients`` : (J, K). All arguments as in :func:`placement_basis`.
     """
     B = placement_basis(joints, parents, depth, axes, side)
-    return jnp.asarray(joints) + jnp.einsum("jck,jk->jc", B, jnp.asarray(coefficients))
+    return apply_placement(jnp.asarray(joints), B, jnp.asarray(coefficients))
+
+
+def place_inside(joints: np.ndarray, skeleton: Skeleton, coefficients: np.ndarray, signed_distance,
+                 steps: int, leaves: bool = True) -> tuple[np.ndarray, dict]:
+    """The placement of refined joints in the template's frame, kept inside the volume.
+
+    Parameters
+    ----------
+    joints : (J, 3) refined joints, the template's frame (axes = identity). coefficients : (J, K).
+    signed_distance : ``(N, 3) -> (N,)``, negative inside (e.g. ``DistanceField.value``).
+    steps : a joint the placement puts outside has its offset halved up to this many times, then is
+        left where it was. leaves : also move the leaf joints (else their rows count as 0).
+
+    Returns
+    -------
+    (J, 3) placed joints and a report: ``depth`` (J,) of the refined joints, ``moved`` (J,) distances,
+    ``pulled_inside`` (how many offsets were cut), in the joints' units.
+    """
+    depth = np.maximum(-np.asarray(signed_distance(joints)), 0.0)
+    C = np.asarray(coefficients, dtype=np.float64)
+    if not leaves:
+        C = np.where(np.isin(np.arange(skeleton.n_joints), skeleton.parents)[:, None], C, 0.0)
+    placed = place_joints(joints, skeleton.parents, depth, np.eye(3), side_signs(skeleton), C)
+    delta = np.asarray(placed) - joints
+    t = np.ones(len(joints))
+    for step in range(steps + 1):
+        outside = np.asarray(signed_distance(joints + t[:, None] * delta)) > 0
+        if not outside.any():
+            break
+        t = np.where(outside, 0.0 if step == steps else 0.5 * t, t)  # the last round: not moved
+    placed = joints + t[:, None] * delta
+    return placed, {"depth": depth, "moved": np.linalg.norm(placed - joints, axis=1),
+                    "pulled_inside": int((t < 1).sum())}
 
 
 @dataclass(frozen=True)
@@ -119,7 +157,7 @@ def placement_loss(coefficients, joints, basis, artist, artist_mask, artist_join
     joints plus ``mapped_weight`` times the mean distance of each template joint to its mapped artist
     joint. Padded: ``artist_mask`` (J,) which rows of ``artist`` count, ``joints_mask`` (G,) which
     ``artist_joints`` are real. JAX, differentiable in ``coefficients`` (J, K)."""
-    X = joints + jnp.einsum("jck,jk->jc", basis, coefficients)
+    X = apply_placement(joints, basis, coefficients)
     D = jnp.sqrt(jnp.sum((X[:, None] - artist_joints[None]) ** 2, axis=-1) + 1e-12)
     D = jnp.where(joints_mask[None], D, jnp.inf)
     to_artist = D.min(axis=1).mean()

@@ -34,7 +34,14 @@ from ..evaluate import end_errors, load_ground_truth, shared_root
 from ..metrics import cd_j2j
 from ..params import options_from_dict
 from ..pipeline import rig
-from ..placement import PlacementExample, fit_placement, placement_basis, placement_table, side_signs
+from ..placement import (
+    PlacementExample,
+    apply_placement,
+    fit_placement,
+    placement_basis,
+    placement_table,
+    side_signs,
+)
 from ..skeleton import Skeleton, load_skeleton
 from ._common import progress as progress_bar
 from .data import _rigged_corpus_name, dev_rigged_models, family
@@ -99,16 +106,21 @@ class PlacementCase:
 
     def placed(self, coefficients: np.ndarray) -> np.ndarray:
         """(J, 3) the joints placed with ``coefficients`` (no keep-inside step: no field here)."""
-        return self.example.joints + np.einsum("jck,jk->jc", self.example.basis, coefficients)
+        return np.asarray(apply_placement(self.example.joints, self.example.basis, coefficients))
 
     def scores(self, joints: np.ndarray, tolerance: float) -> dict[str, Any]:
         """CD-J2J, the mean mapped-joint distance (% of L) and "right" of ``joints``."""
         ex = self.example
         ok = np.all(np.isfinite(ex.artist), axis=1)
         mapped = 100.0 * np.linalg.norm(joints[ok] - ex.artist[ok], axis=1).mean() / ex.size
-        ends = end_errors(joints, self.skeleton.names, self.gt, self.gt.template)
         return dict(cd=cd_j2j(joints, self.gt.joints, ex.size), mapped=float(mapped),
-                    right=bool(ends) and max(ends.values()) <= tolerance)
+                    right=_is_right(joints, self.skeleton, self.gt, tolerance))
+
+
+def _is_right(joints: np.ndarray, skeleton: Skeleton, gt, tolerance: float) -> bool:
+    """Every end joint within ``tolerance`` % of L of the artist's (:func:`rigjax.evaluate.end_errors`)."""
+    ends = end_errors(joints, skeleton.names, gt, gt.template)
+    return bool(ends) and max(ends.values()) <= tolerance
 
 
 def _case(row: dict, skeleton: Skeleton, gt, tolerance: float) -> PlacementCase:
@@ -122,8 +134,7 @@ def _case(row: dict, skeleton: Skeleton, gt, tolerance: float) -> PlacementCase:
         if g in names:
             artist[j] = gt.all_joints[names.index(g)]
     ex = PlacementExample(joints, basis, artist, np.asarray(gt.joints, np.float64), float(gt.L))
-    ends = end_errors(joints, skeleton.names, gt, gt.template)
-    return PlacementCase(row["model"], skeleton, ex, bool(ends) and max(ends.values()) <= tolerance, gt)
+    return PlacementCase(row["model"], skeleton, ex, _is_right(joints, skeleton, gt, tolerance), gt)
 
 
 def _unplaced_task(task) -> dict:
