@@ -1,22 +1,28 @@
-"""The discrete search's optimality on dev meshes: a width-16 beam against the proved optimum.
+"""The discrete search's optimality on dev meshes: a width-16 beam against the proved optimum, and
+the figures that size the exact search's budget (``[embedding] exact_max_expansions``).
 
 For each mesh (rigjax's own discretization, human skeleton, the packaged weights), in one process:
 
 - ``beam16``: the penalty of the layered beam of width 16 (the old default, a heuristic);
-- ``exact``: the penalty of the exact search (``beam_width = 0``) run with an unlimited budget, and
-  ``differ`` whether the beam missed it (other sites and a higher penalty);
-- ``proof s`` / ``expanded``: the exact search's seconds (after the single-joint table and the
-  compiles) and states expanded until the optimum was proved: what the budget
-  (``[embedding] exact_max_expansions`` / ``exact_time_limit``) must cover;
+- ``exact``: the penalty of the exact search (``beam_width = 0``) run with an unlimited budget
+  (``--cap`` expansions, no time limit), and ``differ`` whether the beam missed it (other sites and
+  a higher penalty);
+- ``expanded``: states expanded until the optimum was proved: what the budget must cover;
+- ``proof s`` / ``cpu s``: that proof's wall and process CPU seconds (after the single-joint table
+  and the compiles), and ``us/exp`` = cpu s / expanded in microseconds (CPU time: less inflated by
+  the other jobs on a shared machine than wall time);
 - ``search s``: the whole exact ``discrete_embed`` call without compiles (table, seed beam, proof);
-- ``optimal``: whether the default search (the packaged budget) proved its result.
+- ``default``: what stopped the default search (the packaged budget): ``proved``, ``expansions``
+  or ``time`` (``[embedding] exact_time_limit`` > 0 only).
 
-Only dev data (``configs/splits.toml`` [dev] and the dev humanoids of ``rigged_more/``); a mesh of
-the test split is refused. ``--original-graphs`` uses the original's sphere graphs of the 10 dev
-reference meshes instead (no discretization, seconds).
+The summary gives the expansions the proofs needed, the seconds per expansion, and how many
+expansions ``--seconds`` (default 5: the old time limit) buy at that rate. The load average is
+printed before and after. Only dev data (``configs/splits.toml`` [dev] and the dev humanoids of
+``rigged_more/``); a mesh of the test split is refused. ``--original-graphs`` uses the original's
+sphere graphs of the 10 dev reference meshes instead (no discretization, seconds).
 
     .venv/bin/python benchmarks/bench_search_optimal.py [--meshes cosmic_blobs/Model1.obj ...]
-        [--original-graphs] [--json out.json]
+        [--original-graphs] [--cap 2000000] [--seconds 5] [--json out.json]
 """
 
 from __future__ import annotations
@@ -25,6 +31,8 @@ import argparse
 import dataclasses
 import json
 import math
+import os
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -98,11 +106,13 @@ def main() -> None:
     ap.add_argument("--meshes", nargs="*", default=None, help="paths relative to shared/corpus")
     ap.add_argument("--original-graphs", action="store_true", help="the 10 reference meshes' own graphs")
     ap.add_argument("--json", default=None, help="also write the rows to this file")
+    ap.add_argument("--cap", type=int, default=1 << 30, help="expansions of the 'unlimited' search")
+    ap.add_argument("--seconds", type=float, default=5.0, help="a time budget to convert to expansions")
     args = ap.parse_args()
     splits = read_splits()
     red = reduce_skeleton(load_skeleton("human"))
     emb = default_options().embedding
-    unlimited = dataclasses.replace(emb, exact_max_expansions=1 << 30, exact_time_limit=86400.0)
+    unlimited = dataclasses.replace(emb, exact_max_expansions=args.cap, exact_time_limit=0.0)
     if args.original_graphs:
         items = [(n, None) for n in splits["dev"]["reference"]]
     else:
@@ -110,9 +120,10 @@ def main() -> None:
         check_dev(paths, splits)
         items = [(p, HUMANOIDS.get(p, "+z")) for p in paths]
     print(
-        f"budget: {emb.exact_max_expansions} expansions, {emb.exact_time_limit:g} s\n"
-        f"{'mesh':58} {'n':>4} {'beam16':>8} {'exact':>8} {'differ':>6} {'proof s':>8} "
-        f"{'expanded':>8} {'search s':>8} {'optimal':>7}",
+        f"budget: {emb.exact_max_expansions} expansions, time limit {emb.exact_time_limit:g} s (0 = none); "
+        f"load average {os.getloadavg()[0]:.2f}, {os.cpu_count()} cores\n"
+        f"{'mesh':58} {'n':>4} {'beam16':>8} {'exact':>8} {'differ':>6} {'expanded':>8} {'proof s':>8} "
+        f"{'cpu s':>7} {'us/exp':>6} {'search s':>8} {'default':>10}",
         flush=True,
     )
     rows = []
@@ -140,32 +151,56 @@ def main() -> None:
             d = None
             print(f"  default search: {e}", flush=True)
         differ = b is None or (not np.array_equal(b.sites, x.sites) and b.penalty > x.penalty + 1e-12)
+        xr = x.report
         row.update(
-            exact=x.penalty, differ=bool(differ), proof_seconds=x.report["exact_seconds"],
-            expanded=x.report["exact_expanded"], proved=bool(x.report["optimal"]),
-            search_seconds=x.report["search_seconds"],
+            exact=x.penalty, differ=bool(differ), proof_seconds=xr["exact_seconds"],
+            proof_cpu_seconds=xr["exact_cpu_seconds"], expanded=xr["exact_expanded"],
+            proved=bool(xr["optimal"]), search_seconds=xr["search_seconds"],
+            us_per_expansion=1e6 * xr["exact_cpu_seconds"] / max(xr["exact_expanded"], 1),
             default_optimal=None if d is None else bool(d.report["optimal"]),
-            default_penalty=math.nan if d is None else d.penalty,
+            default_stopped_by="error" if d is None else d.report["stopped_by"],
+            default_penalty=math.nan if d is None else d.penalty, load=os.getloadavg()[0],
         )  # fmt: skip
         rows.append(row)
+        if args.json:
+            Path(args.json).write_text(json.dumps(rows, indent=1))
         print(
-            f"{name:58} {g.n:4d} {row['beam16']:8.4f} {x.penalty:8.4f} {differ!s:>6} "
-            f"{row['proof_seconds']:8.3f} {row['expanded']:8d} {row['search_seconds']:8.3f} "
-            f"{'error' if d is None else str(d.report['optimal']):>7}",
+            f"{name:58} {g.n:4d} {row['beam16']:8.4f} {x.penalty:8.4f} {differ!s:>6} {row['expanded']:8d} "
+            f"{row['proof_seconds']:8.3f} {row['proof_cpu_seconds']:7.3f} {row['us_per_expansion']:6.0f} "
+            f"{row['search_seconds']:8.3f} {row['default_stopped_by']:>10}"
+            + ("" if row["proved"] else " (not proved within --cap)"),
             flush=True,
         )
     done = [r for r in rows if "exact" in r]
     if done:
-        worst_t = max(done, key=lambda r: r["proof_seconds"])
-        worst_x = max(done, key=lambda r: r["expanded"])
-        print(
-            f"{len(done)} meshes: beam16 missed the optimum on {sum(r['differ'] for r in done)}; "
-            f"worst proof {worst_t['proof_seconds']:.3f} s ({worst_t['mesh']}), "
-            f"{worst_x['expanded']} expansions ({worst_x['mesh']}); default proved "
-            f"{sum(bool(r['default_optimal']) for r in done)}/{len(done)}; python {sys.version.split()[0]}"
-        )
+        summary(done, emb.exact_max_expansions, args.seconds)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
+
+
+def summary(done: list[dict], budget: int, seconds: float) -> None:
+    """The figures that size the budget: expansions per proof, seconds per expansion."""
+    worst_t = max(done, key=lambda r: r["proof_seconds"])
+    worst_x = max(done, key=lambda r: r["expanded"])
+    need = sorted(r["expanded"] for r in done)
+    # seconds per expansion: all proofs together (long proofs weigh most), and the median mesh
+    busy = [r for r in done if r["expanded"] >= 1000]  # short proofs: timer and warm-up noise
+    per_cpu = sum(r["proof_cpu_seconds"] for r in busy) / max(sum(r["expanded"] for r in busy), 1)
+    per_wall = sum(r["proof_seconds"] for r in busy) / max(sum(r["expanded"] for r in busy), 1)
+    med = statistics.median(r["us_per_expansion"] for r in busy) if busy else math.nan
+    print(
+        f"{len(done)} meshes: beam16 missed the optimum on {sum(r['differ'] for r in done)}; "
+        f"worst proof {worst_t['proof_seconds']:.3f} s ({worst_t['mesh']}), "
+        f"{worst_x['expanded']} expansions ({worst_x['mesh']}); default proved "
+        f"{sum(bool(r['default_optimal']) for r in done)}/{len(done)}; python {sys.version.split()[0]}\n"
+        f"expansions to the proof: median {statistics.median(need):.0f}, sorted {need}\n"
+        f"meshes proved within {budget} expansions (the budget): "
+        f"{sum(x <= budget for x in need)}/{len(need)}\n"
+        f"seconds per expansion over the {len(busy)} proofs of >= 1000 expansions: "
+        f"{1e6 * per_cpu:.0f} us CPU, "
+        f"{1e6 * per_wall:.0f} us wall (median mesh {med:.0f} us CPU); {seconds:g} s of CPU = "
+        f"{seconds / max(per_cpu, 1e-12):.0f} expansions; load average now {os.getloadavg()[0]:.2f}"
+    )
 
 
 if __name__ == "__main__":

@@ -205,8 +205,10 @@ def _screen(graph, reduced, weights, R, hints, params: OrientParams, embed_param
 
 
 def _rescue(f: _Frame, reduced, weights, params: OrientParams, embed_params) -> None:
-    """Search a frame whose screening beam died again: the exact search in a small budget, then a
-    wider beam (dev: each finds embeddings the other misses on some many-part characters)."""
+    """Search a frame whose screening beam died again: the exact search in a small budget of
+    ``rescue_max_expansions`` expanded states (no clock: the same frames at any load, unless the
+    user sets ``[embedding] exact_time_limit``), then a wider beam (dev: each finds embeddings the
+    other misses on some many-part characters)."""
     f.rescued = True
     ep = default_options().embedding if embed_params is None else embed_params
     ep = dataclasses.replace(ep, exact_max_expansions=int(params.rescue_max_expansions))

@@ -122,7 +122,9 @@ class SpheresParams:
 @dataclass(frozen=True)
 class EmbeddingParams:
     """Discrete embedding (:mod:`rigjax.search`); ``beam_width = 0`` is the exact search, proved
-    optimal within ``exact_max_expansions`` expanded states and ``exact_time_limit`` seconds."""
+    optimal within ``exact_max_expansions`` expanded states (a budget in work, not seconds: the
+    same result at any machine load). ``exact_time_limit`` > 0 also stops it after that many
+    seconds (a safety net; 0 = none, the default; ``report["stopped_by"] = "time"`` when it did)."""
 
     fat_count: int = _c(ge=1, le=20000)
     dist_play_factor: float = _c(ge=0, le=10)
@@ -135,7 +137,7 @@ class EmbeddingParams:
     pop_batch: int = _c(ge=1, le=4096)
     exact_seed_beam: int = _c(ge=1, le=100000)
     exact_max_expansions: int = _c(ge=1, le=1 << 30)
-    exact_time_limit: float = _c(gt=0, le=86400)
+    exact_time_limit: float = _c(ge=0, le=86400)
     kernel_chunk: int = _c(ge=16, le=1 << 16)
     kernel_chunk_small: int = _c(ge=16, le=1 << 16)
     state_pad: int = _c(ge=1, le=4096)

@@ -30,13 +30,17 @@ whenever a better complete embedding appears; the search ends when no state has 
 proves the best found optimal (``report["optimal"] = True``): an embedding of minimum total penalty
 ("exact" = the minimum of :func:`score_embedding` over every assignment of candidate sites with no
 rejected joint and total below the budget; ties may be broken differently than in Pinocchio). If
-``exact_max_expansions`` states have been expanded or ``exact_time_limit`` seconds have passed
-first, the best found so far is returned with ``report["optimal"] = False`` and
-``report["lower_bound"]`` (the smallest f left: no embedding is cheaper); if nothing was found by
-then, :class:`~rigjax.errors.EmbeddingError` says so. On 30 dev human-like meshes
-(``benchmarks/bench_search_optimal.py``) the proof took at most 32k expansions (most under 10k,
-well under a second) except on three pathological ones (0.5M-0.8M expansions, 40-100 s: no
-width-16 embedding, or a total near the budget); the default budget is 10x that 32k, cut at 5 s.
+``exact_max_expansions`` states have been expanded first, the best found so far is returned with
+``report["optimal"] = False`` and ``report["lower_bound"]`` (the smallest f left: no embedding is
+cheaper); if nothing was found by then, :class:`~rigjax.errors.EmbeddingError` says so. The budget
+counts expanded states, not seconds, so a mesh gets the same embedding and the same ``optimal`` at
+any machine load; ``exact_time_limit > 0`` adds a wall-clock cut as a safety net (off by default:
+its result then depends on the machine), and ``report["stopped_by"]`` says what ended the search
+(``"proved"``, ``"expansions"``, ``"time"``; None when no exact search ran). On 30 dev human-like
+meshes (``benchmarks/bench_search_optimal.py``) the proof took at most 68k expansions (median 271,
+well under a second) except on two pathological ones (0.5M-0.8M expansions, 60-110 s: totals near
+the budget); the default budget, 70k expansions, covers the others and costs about what the old
+5-second cut did (an expansion: 50-400 us of CPU, about 100 us on long proofs).
 
 Beam (``beam_width = W > 0``, the heuristic): depth by depth, the W partial embeddings of lowest f
 are extended by every candidate of the next joint, and the best complete one wins
@@ -520,7 +524,9 @@ class _Result:
     final: tuple | None = None  # beam: the complete embeddings of the last layer (sites, penalties)
     optimal: bool | None = None  # exact: True when proved (nothing left below the best found)
     lower_bound: float = -math.inf  # exact: no complete embedding has a smaller total
+    stopped_by: str | None = None  # exact: "proved", "expansions" or "time"
     seconds: float = 0.0
+    cpu_seconds: float = 0.0  # process CPU time (all threads): far less inflated by load than seconds
 
     def reach(self, depth: np.ndarray, pen: np.ndarray):
         if len(depth) == 0:
@@ -579,10 +585,14 @@ def _astar(
     penalty found so far (initially the incumbent's, else the budget).
 
     Ends with ``optimal = True`` when no state with f below the best is left (the best found is
-    the minimum; ``lower_bound`` = its penalty), or with ``optimal = False`` once ``max_expansions``
-    states have been expanded or ``time_limit`` seconds have passed (``lower_bound`` = the smallest
-    f left, a bound below every complete embedding not yet found)."""
-    t0 = time.perf_counter()
+    the minimum; ``lower_bound`` = its penalty; ``stopped_by = "proved"``), or with ``optimal =
+    False`` once ``max_expansions`` states have been expanded (``stopped_by = "expansions"``) or,
+    only when ``time_limit`` is a positive number of seconds, that much wall time has passed
+    (``"time"``); ``lower_bound`` is then the smallest f left, a bound below every complete
+    embedding not yet found. Without a time limit the clock never decides anything."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    if time_limit is not None and time_limit <= 0:
+        time_limit = None
     C = pb.C
     res = _Result()
     bound = pb.budget
@@ -598,12 +608,13 @@ def _astar(
         seq += 1
     res.reach(np.ones(len(sites), np.int32), pens)
     heapq.heapify(heap)
-    out_of_budget = False
+    stopped_by = "proved"
     while heap and heap[0][0] < bound:
-        if (max_expansions is not None and res.expanded >= max_expansions) or (
-            time_limit is not None and time.perf_counter() - t0 >= time_limit
-        ):
-            out_of_budget = True
+        if max_expansions is not None and res.expanded >= max_expansions:
+            stopped_by = "expansions"
+            break
+        if time_limit is not None and time.perf_counter() - t0 >= time_limit:
+            stopped_by = "time"
             break
         batch = []
         while heap and len(batch) < pop and heap[0][0] < bound:
@@ -623,9 +634,10 @@ def _astar(
         for s, g, f, d in zip(cs[live], cp[live].tolist(), cf[live].tolist(), cd[live].tolist()):
             heapq.heappush(heap, (f, seq, g, d, s))
             seq += 1
-    res.optimal = not out_of_budget
+    out_of_budget = stopped_by != "proved"
+    res.optimal, res.stopped_by = not out_of_budget, stopped_by
     res.lower_bound = min(heap[0][0], bound) if out_of_budget and heap else bound
-    res.seconds = time.perf_counter() - t0
+    res.seconds, res.cpu_seconds = time.perf_counter() - t0, time.process_time() - c0
     return res
 
 
@@ -646,7 +658,8 @@ class Embedding:
         :data:`rigjax.penalties.BASIS_NAMES`).
     report : dict, search statistics (expanded, scored, kernel_calls, search_seconds,
         compile_seconds, table_seconds, beam_width, beam_exhausted, dropped, fallback, optimal,
-        lower_bound, seed_penalty, exact_expanded, exact_seconds, ...).
+        stopped_by, lower_bound, seed_penalty, exact_expanded, exact_seconds,
+        exact_cpu_seconds, ...).
     """
 
     sites: np.ndarray
@@ -717,8 +730,8 @@ def discrete_embed(
     reduced : rigjax.skeleton.ReducedSkeleton.
     weights : (9,) discrete weights, default ``default_options().weights.discrete``.
     beam_width : int overriding ``params.beam_width``: 0 = the exact search within the budget
-        ``params.exact_max_expansions`` / ``params.exact_time_limit`` (the default), N > 0 = a
-        layered beam of width N (a heuristic).
+        ``params.exact_max_expansions`` (and ``params.exact_time_limit`` seconds when > 0) (the
+        default), N > 0 = a layered beam of width N (a heuristic).
     hints : dict joint name -> (x, y, z) or ((x, y, z), radius), see :func:`candidate_sites`.
     params : :class:`rigjax.params.EmbeddingParams`, default ``default_options().embedding``.
     fallback : when a beam (``beam_width > 0``) finds nothing after dropping states, run the exact
@@ -732,6 +745,8 @@ def discrete_embed(
     ``report["optimal"]`` is True when the result is proved to be of minimum penalty, False when
     the exact search's budget ran out first (the best found is returned, ``report["lower_bound"]``
     bounds the optimum from below), None for a beam that dropped states (not checked).
+    ``report["stopped_by"]``: what ended the exact search, ``"proved"``, ``"expansions"`` (the
+    budget) or ``"time"`` (the optional ``exact_time_limit``); None when only a beam ran.
 
     Raises :class:`rigjax.errors.EmbeddingError` (``joint``, ``best_penalty``) when nothing fits.
     """
@@ -742,7 +757,8 @@ def discrete_embed(
     if beam_width < 0:
         raise ValueError(f"beam_width must be >= 0, got {beam_width}")
     pop, seed = int(p.pop_batch), int(p.exact_seed_beam)
-    budget = dict(max_expansions=int(p.exact_max_expansions), time_limit=float(p.exact_time_limit))
+    # Expansions decide; the time limit (0 = none, the default) is only a user's safety net.
+    budget = dict(max_expansions=int(p.exact_max_expansions), time_limit=float(p.exact_time_limit) or None)
     pb.state_pad = next_pow2(max(pb.state_pad, beam_width, pop, seed), 8)
     pb.warm()
     for c, cs in enumerate(pb.cands):
@@ -798,9 +814,10 @@ def discrete_embed(
         else:
             j, best = res.deepest, res.deepest_penalty
         ran_out = exact is not None and not exact.optimal
+        knob = "exact_time_limit" if ran_out and exact.stopped_by == "time" else "exact_max_expansions"
         why = (
-            f" within the search budget ({exact.expanded} states, {exact.seconds:.2f} s; raise "
-            f"exact_max_expansions / exact_time_limit)" if ran_out else ""
+            f" within the search budget ({exact.expanded} states, {exact.seconds:.2f} s, stopped by "
+            f"{exact.stopped_by}; raise {knob})" if ran_out else ""
         )
         raise EmbeddingError(
             f"no embedding fits the budget {pb.budget:g}{why}: joint {pb.name(j)!r} could not be "
@@ -826,10 +843,12 @@ def discrete_embed(
         dropped=int(res.dropped),
         fallback=used_fallback,
         optimal=res.optimal,
+        stopped_by=exact.stopped_by if exact is not None else None,
         lower_bound=float(res.lower_bound) if exact is not None else None,
         seed_penalty=seed_penalty,
         exact_expanded=exact_expanded,
         exact_seconds=exact.seconds if exact is not None else 0.0,
+        exact_cpu_seconds=exact.cpu_seconds if exact is not None else 0.0,
         n_spheres=graph.n,
         candidates=tuple(len(c) for c in pb.cands),
     )

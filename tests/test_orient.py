@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 from conftest import SHARED, require_shared
+from test_search import JumpingClock
 
+from rigjax import search
 from rigjax.errors import EmbeddingError
 from rigjax.mesh import load_mesh, mesh_from_arrays
 from rigjax.orient import (
@@ -98,7 +100,7 @@ def test_frame_check_of_a_right_and_a_flipped_frame(biped):
     assert bad["front_score"] < -0.5
 
 
-def test_a_dead_screening_beam_is_rescued():
+def test_a_dead_screening_beam_is_rescued(monkeypatch):
     """On a many-part dev character (quaternius_woman_2017, upright) every state of the width-16
     screening beam is a dead end; the rescue (small exact search, then a wider beam) finds the
     embedding the full exact search finds."""
@@ -112,6 +114,12 @@ def test_a_dead_screening_beam_is_rescued():
         discrete_embed(graph, red, beam_width=opts.orient.beam_width, fallback=False)
     got = screen(graph, red)
     assert got is not None
+    # The rescue's budget is expansions: a clock running a day per reading changes nothing.
+    monkeypatch.setattr(search, "time", JumpingClock())
+    again = screen(graph, red)
+    assert again is not None and np.array_equal(again.sites, got.sites) and again.penalty == got.penalty
+    assert again.report["stopped_by"] == got.report["stopped_by"] != "time"
+    monkeypatch.undo()
     best = discrete_embed(graph, red)
     assert best.report["optimal"] is True
     assert got.penalty == pytest.approx(best.penalty, rel=1e-9)

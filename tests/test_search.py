@@ -4,6 +4,7 @@ the dev reference meshes."""
 
 import dataclasses
 import itertools
+import time
 
 import jax.numpy as jnp
 import numpy as np
@@ -13,9 +14,9 @@ from test_penalties import W, random_graph, stick_graph, tiny_skeleton
 
 from rigjax import penalties as P
 from rigjax import search
-from rigjax.errors import EmbeddingError, SkeletonError
+from rigjax.errors import ConfigError, EmbeddingError, SkeletonError
 from rigjax.graph import graph_from_edges
-from rigjax.params import default_options
+from rigjax.params import default_options, options_from_dict
 from rigjax.skeleton import load_skeleton, reduce_skeleton
 
 HUMAN = reduce_skeleton(load_skeleton("human"))
@@ -221,12 +222,13 @@ def test_out_of_budget_returns_a_valid_embedding_not_proved(seed):
     ``optimal`` False, with a lower bound below the true optimum."""
     g, red = small_problem(seed)
     best, *_ = exhaustive(g, red, search.candidate_sites(g, red, PARAMS_SMALL))
-    for params in (
-        dataclasses.replace(PARAMS_SMALL, exact_seed_beam=1, exact_time_limit=1e-12),
-        dataclasses.replace(PARAMS_SMALL, exact_seed_beam=1, pop_batch=1, exact_max_expansions=1),
+    for params, why in (
+        (dataclasses.replace(PARAMS_SMALL, exact_seed_beam=1, exact_time_limit=1e-12), "time"),
+        (dataclasses.replace(PARAMS_SMALL, exact_seed_beam=1, pop_batch=1, exact_max_expansions=1),
+         "expansions"),
     ):
         e = search.discrete_embed(g, red, params=params)
-        assert e.report["optimal"] is False
+        assert e.report["optimal"] is False and e.report["stopped_by"] == why
         assert e.report["lower_bound"] <= best + 1e-12 and e.penalty >= best - 1e-12
         total, basis = search.score_embedding(g, red, e.sites)
         assert total == pytest.approx(e.penalty, rel=1e-12) and total < EMB.budget
@@ -234,12 +236,80 @@ def test_out_of_budget_returns_a_valid_embedding_not_proved(seed):
     # enough budget: proved, the exhaustive minimum
     e = search.discrete_embed(g, red, params=dataclasses.replace(PARAMS_SMALL, exact_seed_beam=1))
     assert e.report["optimal"] is True and e.penalty == pytest.approx(best, rel=1e-12, abs=1e-15)
+    assert e.report["stopped_by"] == "proved"
     # no incumbent when the budget ends: wider beams still give an embedding, flagged not proved
     e = search.discrete_embed(
         g, red, params=dataclasses.replace(PARAMS_SMALL, exact_seed_beam=0, exact_time_limit=1e-12)
     )
     assert e.report["optimal"] is False and str(e.report["fallback"]).startswith("beam")
     assert e.penalty >= best - 1e-12 and e.report["lower_bound"] <= best + 1e-12
+    assert e.report["stopped_by"] == "time"
+    # ... and without the fallback the error says which budget to raise
+    for kw, knob in ((dict(exact_time_limit=1e-12), "exact_time_limit"),
+                     (dict(pop_batch=1, exact_max_expansions=1), "exact_max_expansions")):
+        with pytest.raises(EmbeddingError, match=f"raise {knob}"):
+            search.discrete_embed(g, red, params=dataclasses.replace(PARAMS_SMALL, exact_seed_beam=0, **kw),
+                                  fallback=False)
+    # a beam alone is no exact search: nothing stopped it
+    assert search.discrete_embed(g, red, beam_width=1, params=PARAMS_SMALL).report["stopped_by"] is None
+
+
+class JumpingClock:
+    """``time`` stand-in for rigjax.search: each ``perf_counter`` call is a day and more later
+    (past the largest ``exact_time_limit`` allowed), as on a machine loaded beyond reason."""
+
+    def __init__(self):
+        self.now, self.calls = 0.0, 0
+
+    def perf_counter(self):
+        self.now += 1e5
+        self.calls += 1
+        return self.now
+
+    process_time = staticmethod(time.process_time)
+
+
+def search_outcome(e):
+    r = e.report
+    return (e.sites.tolist(), e.penalty, r["optimal"], r["stopped_by"], r["lower_bound"], r["expanded"],
+            r["fallback"])
+
+
+@pytest.mark.parametrize("seed", [0, 2])
+def test_default_budget_does_not_depend_on_the_clock(seed, monkeypatch):
+    """With the packaged defaults the exact search stops on expansions only: a clock running a day
+    per reading changes neither the embedding nor ``optimal`` nor what stopped the search. Only an
+    explicit ``exact_time_limit`` > 0 makes time count, and the report says so."""
+    g, red = small_problem(seed)
+    best, *_ = exhaustive(g, red, search.candidate_sites(g, red, PARAMS_SMALL))
+    assert EMB.exact_time_limit == 0  # the packaged default: no time limit
+    cases = {
+        "default": PARAMS_SMALL,
+        "seed1": emb_params(fat_count=6, exact_seed_beam=1),  # the branch and bound does the work
+        "cut": emb_params(fat_count=6, exact_seed_beam=1, pop_batch=1, exact_max_expansions=3),
+        "cut, no seed": emb_params(fat_count=6, exact_seed_beam=0, pop_batch=1, exact_max_expansions=2),
+    }
+    quiet = {k: search.discrete_embed(g, red, params=p) for k, p in cases.items()}
+    assert quiet["seed1"].report["exact_expanded"] > 0 and quiet["seed1"].report["stopped_by"] == "proved"
+    assert quiet["seed1"].penalty == pytest.approx(best, rel=1e-12, abs=1e-15)
+    assert quiet["cut"].report["stopped_by"] == "expansions" and quiet["cut"].report["optimal"] is False
+    assert quiet["cut, no seed"].report["stopped_by"] == "expansions"
+    clock = JumpingClock()
+    monkeypatch.setattr(search, "time", clock)
+    for k, p in cases.items():
+        assert search_outcome(search.discrete_embed(g, red, params=p)) == search_outcome(quiet[k]), k
+    assert clock.calls > 0  # the clock was read (for the statistics), and decided nothing
+    # the same clock with a time limit (any allowed value): the search stops on time, not proved
+    e = search.discrete_embed(g, red, params=dataclasses.replace(cases["seed1"], exact_time_limit=86400.0))
+    assert e.report["stopped_by"] == "time" and e.report["optimal"] is False
+    assert e.report["lower_bound"] <= best + 1e-12 and e.penalty >= best - 1e-12
+
+
+def test_exact_time_limit_zero_means_none_and_is_validated():
+    assert options_from_dict({"embedding": {"exact_time_limit": 0}}).embedding.exact_time_limit == 0
+    assert options_from_dict({"embedding": {"exact_time_limit": 2.5}}).embedding.exact_time_limit == 2.5
+    with pytest.raises(ConfigError, match="exact_time_limit"):
+        options_from_dict({"embedding": {"exact_time_limit": -1}})
 
 
 def test_embedding_params_change_the_result():
