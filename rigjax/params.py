@@ -317,12 +317,15 @@ class VerdictParams:
 @dataclass(frozen=True)
 class PlacementParams:
     """Learned joint placement after refinement (:mod:`rigjax.placement`; not in the original).
-    ``leaves``: also move the leaf joints (head, hands, feet, tail). ``tables``: template name -> a
+    ``leaves``: also move the leaf joints (head, hands, feet, tail). ``rest_pose``: the refinement
+    sees the template's learned rest pose (the table's ``[rest]``, :mod:`rigjax.learn.proportions`;
+    independent of ``enabled``). ``tables``: template name -> a
     placement TOML of one's own (default: the packaged ``configs/placement/<template>.toml``)."""
 
     enabled: bool = _c()
     leaves: bool = _c()
     inside_steps: int = _c(ge=0, le=30)
+    rest_pose: bool = _c()
     tables: FrozenMap = _c(values="str")
 
 

@@ -29,7 +29,7 @@ from .mesh import Mesh, load_mesh, mesh_from_arrays, write_obj
 from .motion import load_motion
 from .orient import frame_check, frame_rotation, orient, screen
 from .params import EmbeddingParams, Options, load_options
-from .placement import load_placement, place_inside
+from .placement import load_placement, load_rest, place_inside
 from .refine import refine_embedding
 from .search import discrete_embed
 from .skeleton import Skeleton, load_skeleton, reduce_skeleton
@@ -700,14 +700,21 @@ def _embed(m: Mesh, skel: Skeleton, opts: Options, hints, beam_width, refine, st
     joints_n = np.asarray(emb.joints)
     if refine:
         joints_n, rep = stages.run(
-            "refine", refine_embedding, joints_n, skel, disc.field, disc.medial.centres,
-            np.asarray(opts.weights.refine), params=opts.refine,
+            "refine", refine_embedding, joints_n, _rest_skeleton(skel, opts.placement), disc.field,
+            disc.medial.centres, np.asarray(opts.weights.refine), params=opts.refine,
         )
         joints_n = np.asarray(joints_n)
         if not np.all(np.isfinite(joints_n)):
             raise RefinementError(f"{m.source}: refinement produced non-finite joints")
         report["refine"] = rep
     return joints_n, disc.field, emb, disc
+
+
+def _rest_skeleton(skel: Skeleton, params) -> Skeleton:
+    """The template the refinement sees: with its learned rest pose (``[placement] rest_pose``, the
+    table's ``[rest]``), else itself. The discrete search always uses the template as given."""
+    D = load_rest(skel, params.tables.get(skel.name)) if params.rest_pose else None
+    return skel if D is None else dataclasses.replace(skel, positions=np.asarray(skel.positions) + D)
 
 
 def _place(joints_n: np.ndarray, skel: Skeleton, field, m: Mesh, params) -> tuple[np.ndarray, dict]:

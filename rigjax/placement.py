@@ -42,7 +42,8 @@ from .skeleton import Skeleton
 
 __all__ = [
     "BASIS_NAMES", "PlacementExample", "placement_basis", "apply_placement", "place_joints", "place_inside",
-    "placement_loss", "fit_placement", "load_placement", "placement_table", "side_signs",
+    "placement_loss", "fit_placement", "load_placement", "placement_table", "side_signs", "chamfer_percent",
+    "mirror_map", "load_rest",
 ]
 
 #: The five placement directions, in coefficient order.
@@ -158,13 +159,27 @@ def placement_loss(coefficients, joints, basis, artist, artist_mask, artist_join
     joint. Padded: ``artist_mask`` (J,) which rows of ``artist`` count, ``joints_mask`` (G,) which
     ``artist_joints`` are real. JAX, differentiable in ``coefficients`` (J, K)."""
     X = apply_placement(joints, basis, coefficients)
-    D = jnp.sqrt(jnp.sum((X[:, None] - artist_joints[None]) ** 2, axis=-1) + 1e-12)
+    mapped = jnp.sqrt(jnp.sum((X - artist) ** 2, axis=-1) + 1e-12)
+    mapped = jnp.sum(jnp.where(artist_mask, mapped, 0.0)) / jnp.maximum(jnp.sum(artist_mask), 1)
+    return chamfer_percent(X, artist_joints, joints_mask, size) + 100.0 * mapped_weight * mapped / size
+
+
+def chamfer_percent(joints, artist_joints, joints_mask, size):
+    """CD-J2J of ``joints`` (J, 3) against the real rows (``joints_mask`` (G,)) of ``artist_joints``
+    (G, 3), in % of ``size``; JAX (the same value as :func:`rigjax.metrics.cd_j2j`)."""
+    D = jnp.sqrt(jnp.sum((joints[:, None] - artist_joints[None]) ** 2, axis=-1) + 1e-12)
     D = jnp.where(joints_mask[None], D, jnp.inf)
     to_artist = D.min(axis=1).mean()
     from_artist = jnp.sum(jnp.where(joints_mask, D.min(axis=0), 0.0)) / jnp.sum(joints_mask)
-    mapped = jnp.sqrt(jnp.sum((X - artist) ** 2, axis=-1) + 1e-12)
-    mapped = jnp.sum(jnp.where(artist_mask, mapped, 0.0)) / jnp.maximum(jnp.sum(artist_mask), 1)
-    return 100.0 * (0.5 * (to_artist + from_artist) + mapped_weight * mapped) / size
+    return 100.0 * 0.5 * (to_artist + from_artist) / size
+
+
+def mirror_map(skeleton: Skeleton) -> tuple[np.ndarray, np.ndarray]:
+    """The joints that carry their own learned row (the earlier of each symmetric pair and every
+    unpaired joint), and for each joint the one whose row it shares (itself, or its mirror)."""
+    sym = np.asarray(skeleton.symmetric, dtype=np.int64)
+    owner = np.where(sym >= 0, sym, np.arange(len(sym)))
+    return np.unique(owner), owner
 
 
 @float64
@@ -209,14 +224,20 @@ def fit_placement(examples: Sequence[PlacementExample], symmetric: Sequence[int]
     return C, report
 
 
-def placement_table(skeleton: Skeleton, coefficients: np.ndarray, note: str = "") -> str:
-    """The TOML text of a placement table for ``skeleton`` (``[joints] name = [K numbers]``)."""
+def placement_table(skeleton: Skeleton, coefficients: np.ndarray, note: str = "",
+                    rest: np.ndarray | None = None) -> str:
+    """The TOML text of a placement table for ``skeleton`` (``[joints] name = [K numbers]``), with the
+    learned rest pose (``[rest] name = [dx, dy, dz]``, template units) when ``rest`` (J, 3) is given."""
     lines = [f"# Learned joint placement for the {skeleton.name!r} template (rigjax.placement).",
              *(f"# {line}" for line in note.splitlines()),
              f'template = "{skeleton.name}"', f"basis = {list(BASIS_NAMES)!r}".replace("'", '"'),
              "", "[joints]"]
     for name, row in zip(skeleton.names, np.asarray(coefficients), strict=True):
         lines.append(f"{name} = [{', '.join(f'{x:.5f}' for x in row)}]")
+    if rest is not None:
+        lines += ["", "[rest]  # offsets of the template's joints seen by the refinement (template units)"]
+        for name, row in zip(skeleton.names, np.asarray(rest), strict=True):
+            lines.append(f"{name} = [{', '.join(f'{x:.5f}' for x in row)}]")
     return "\n".join(lines) + "\n"
 
 
@@ -226,6 +247,39 @@ def _packaged_table(name: str) -> dict | None:
     return read_toml(path) if path.is_file() else None
 
 
+def _table(skeleton: Skeleton, path) -> tuple[dict | None, str]:
+    """The table of ``skeleton`` (``path``, else the packaged one; None when there is none or the
+    packaged one is for other joints) and where it came from."""
+    if path is None:
+        data = _packaged_table(skeleton.name)
+        where = str(packaged("placement", f"{skeleton.name}.toml"))
+        if data is not None and set(data.get("joints", {})) != set(skeleton.names):
+            return None, where
+        return data, where
+    return read_toml(path), str(path)
+
+
+def load_rest(skeleton: Skeleton, path=None) -> np.ndarray | None:
+    """(J, 3) the learned offsets of the template's joints (template units) that the refinement uses
+    (:mod:`rigjax.learn.proportions`), from the table's ``[rest]``; None when it has none."""
+    data, where = _table(skeleton, path)
+    if data is None or "rest" not in data:
+        return None
+    rows = data["rest"]
+    unknown = set(rows) - set(skeleton.names)
+    if unknown:
+        raise ConfigError(f"{where}: [rest] joints not in template {skeleton.name!r}: {sorted(unknown)}")
+    D = np.zeros((skeleton.n_joints, 3))
+    for j, name in enumerate(skeleton.names):
+        if name in rows:
+            row = rows[name]
+            if not isinstance(row, list) or len(row) != 3 or not all(
+                    isinstance(x, int | float) and np.isfinite(x) for x in row):
+                raise ConfigError(f"{where}: [rest] {name} must be 3 finite numbers")
+            D[j] = row
+    return D
+
+
 def load_placement(skeleton: Skeleton, path=None) -> np.ndarray | None:
     """(J, K) the placement coefficients of ``skeleton``: from ``path``, else the packaged
     ``configs/placement/<name>.toml``; None when there is none, or when the packaged table is for
@@ -233,13 +287,7 @@ def load_placement(skeleton: Skeleton, path=None) -> np.ndarray | None:
 
     Raises :class:`ConfigError` naming the file when a given table does not match the template.
     """
-    if path is None:
-        data = _packaged_table(skeleton.name)
-        where = str(packaged("placement", f"{skeleton.name}.toml"))
-        if data is not None and set(data.get("joints", {})) != set(skeleton.names):
-            return None
-    else:
-        data, where = read_toml(path), str(path)
+    data, where = _table(skeleton, path)
     if data is None:
         return None
     if tuple(data.get("basis", ())) != BASIS_NAMES:

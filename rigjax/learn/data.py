@@ -25,13 +25,20 @@ from .._config import splits
 from .._x64 import float64
 from ..batch import run_tasks
 from ..errors import ConfigError
-from ..evaluate import correspondence_config, load_ground_truth, rigged_corpus, shared_root, split_models
+from ..evaluate import (
+    correspondence_config,
+    end_errors,
+    load_ground_truth,
+    rigged_corpus,
+    shared_root,
+    split_models,
+)
 from ..graph import graph_from_edges
 from ..mesh import load_mesh, mesh_from_arrays
 from ..params import default_options
 from ..procedural import make_biped, make_quadruped
 from ..search import candidate_sites, score_embedding
-from ..skeleton import load_skeleton, reduce_skeleton
+from ..skeleton import Skeleton, load_skeleton, reduce_skeleton
 from ..spheres import discretize
 from ._common import progress as progress_bar
 
@@ -402,3 +409,15 @@ def clear_examples() -> None:
     """Forget the cached examples (discretizations)."""
     for fn in (_procedural, _reference, _rigged, _skeleton):
         fn.cache_clear()
+
+
+def dev_ground_truth(model: str, shared: Path):
+    """The ground truth of a dev artist rig (ConfigError for anything that is not dev)."""
+    corpus = _rigged_corpus_name(model)  # ConfigError for anything that is not dev
+    return load_ground_truth(model, shared / "corpus" / corpus)
+
+
+def is_right_rig(joints: np.ndarray, skeleton: Skeleton, gt, tolerance: float) -> bool:
+    """Every end joint within ``tolerance`` % of L of the artist's (:func:`rigjax.evaluate.end_errors`)."""
+    ends = end_errors(joints, skeleton.names, gt, gt.template)
+    return bool(ends) and max(ends.values()) <= tolerance

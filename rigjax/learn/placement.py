@@ -18,8 +18,10 @@ wrong rigs are left out (their joints say nothing about placement).
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,11 +32,12 @@ import numpy as np
 from .._x64 import float64
 from ..batch import run_tasks
 from ..errors import ConfigError, RigError
-from ..evaluate import end_errors, load_ground_truth, shared_root
+from ..evaluate import shared_root
 from ..metrics import cd_j2j
 from ..params import options_from_dict
 from ..pipeline import rig
 from ..placement import (
+    BASIS_NAMES,
     PlacementExample,
     apply_placement,
     fit_placement,
@@ -44,7 +47,8 @@ from ..placement import (
 )
 from ..skeleton import Skeleton, load_skeleton
 from ._common import progress as progress_bar
-from .data import _rigged_corpus_name, dev_rigged_models, family
+from .data import _rigged_corpus_name, dev_ground_truth, dev_rigged_models, family, is_right_rig
+from .proportions import RestSettings, build_rest_cases, learn_rest, rest_positions
 
 __all__ = ["PlacementSettings", "PlacementCase", "unplaced_rig", "build_cases", "learn_placement",
            "validate", "write_tables", "placement_settings", "run_learn_placement"]
@@ -61,23 +65,25 @@ class PlacementSettings:
     max_steps: int = 500
 
 
-def _ground_truth(model: str, shared: Path):
-    corpus = _rigged_corpus_name(model)  # ConfigError for anything that is not dev
-    return load_ground_truth(model, shared / "corpus" / corpus)
-
-
 @float64
-def unplaced_rig(model: str, shared: str | Path | None = None) -> dict[str, Any]:
+def unplaced_rig(model: str, shared: str | Path | None = None, tables: dict[str, str] | None = None
+                 ) -> dict[str, Any]:
     """One dev artist model rigged with its template and upright frame, the placement off.
+
+    ``tables``: template name -> a table whose learned rest pose the refinement uses (``[placement]
+    rest_pose``); None: the default configuration's rest pose setting.
 
     Returns a JSON-able row: ``model``, ``template``, ``joints`` (J, 3) in the ground truth's frame,
     ``depth`` (J,) inside the mesh (input units), ``rotation`` (3, 3) (the template's axes in that
     frame, as rows), ``seconds``; or ``error`` (one line) when the model does not rig.
     """
     root = shared_root(shared, dev_fallback=True)
-    gt = _ground_truth(model, root)
+    gt = dev_ground_truth(model, root)
     R = np.eye(3) if gt.input_rotation is None else gt.input_rotation
-    opts = options_from_dict({"placement": {"enabled": False}})
+    place: dict[str, Any] = {"enabled": False}
+    if tables is not None:
+        place.update(rest_pose=True, tables=dict(tables))
+    opts = options_from_dict({"placement": place})
     t0 = time.perf_counter()
     try:
         r = rig(gt.mesh_path, gt.template, config=opts, rotate=R)
@@ -114,13 +120,7 @@ class PlacementCase:
         ok = np.all(np.isfinite(ex.artist), axis=1)
         mapped = 100.0 * np.linalg.norm(joints[ok] - ex.artist[ok], axis=1).mean() / ex.size
         return dict(cd=cd_j2j(joints, self.gt.joints, ex.size), mapped=float(mapped),
-                    right=_is_right(joints, self.skeleton, self.gt, tolerance))
-
-
-def _is_right(joints: np.ndarray, skeleton: Skeleton, gt, tolerance: float) -> bool:
-    """Every end joint within ``tolerance`` % of L of the artist's (:func:`rigjax.evaluate.end_errors`)."""
-    ends = end_errors(joints, skeleton.names, gt, gt.template)
-    return bool(ends) and max(ends.values()) <= tolerance
+                    right=is_right_rig(joints, self.skeleton, self.gt, tolerance))
 
 
 def _case(row: dict, skeleton: Skeleton, gt, tolerance: float) -> PlacementCase:
@@ -134,20 +134,22 @@ def _case(row: dict, skeleton: Skeleton, gt, tolerance: float) -> PlacementCase:
         if g in names:
             artist[j] = gt.all_joints[names.index(g)]
     ex = PlacementExample(joints, basis, artist, np.asarray(gt.joints, np.float64), float(gt.L))
-    return PlacementCase(row["model"], skeleton, ex, _is_right(joints, skeleton, gt, tolerance), gt)
+    return PlacementCase(row["model"], skeleton, ex, is_right_rig(joints, skeleton, gt, tolerance), gt)
 
 
 def _unplaced_task(task) -> dict:
-    model, shared = task
-    return unplaced_rig(model, shared)
+    model, shared, tables = task
+    return unplaced_rig(model, shared, tables)
 
 
 def build_cases(models: list[str] | None = None, *, settings: PlacementSettings | None = None,
                 cache: str | Path | None = None, shared: str | Path | None = None, jobs: int | None = 1,
-                scheduler=None, progress: bool = True) -> list[PlacementCase]:
+                scheduler=None, progress: bool = True, tables: dict[str, str] | None = None
+                ) -> list[PlacementCase]:
     """The :class:`PlacementCase` of each dev artist model (default all of them) that rigs.
 
-    ``cache``: a folder of one JSON row per model (:func:`unplaced_rig`), reused when present.
+    ``cache``: a folder of one JSON row per model (:func:`unplaced_rig`), reused when present (rigs
+    refined against a learned rest pose, ``tables``, go to a subfolder named by its digest).
     ``jobs`` / ``scheduler``: where the rigs run (:func:`rigjax.batch.run_tasks`).
     """
     s = PlacementSettings() if settings is None else settings
@@ -156,6 +158,9 @@ def build_cases(models: list[str] | None = None, *, settings: PlacementSettings 
         _rigged_corpus_name(m)  # refuse test models before anything runs
     root = shared_root(shared, dev_fallback=True)
     folder = Path(cache) if cache is not None else None
+    if folder is not None and tables is not None:
+        text = "".join(f"{k}:{Path(v).read_text()}" for k, v in sorted(tables.items()))
+        folder = folder / f"rest-{hashlib.sha256(text.encode()).hexdigest()[:12]}"
     rows: dict[str, dict] = {}
     if folder is not None:
         folder.mkdir(parents=True, exist_ok=True)
@@ -166,7 +171,8 @@ def build_cases(models: list[str] | None = None, *, settings: PlacementSettings 
     todo = [m for m in models if m not in rows]
     if todo:
         bar = progress_bar(range(len(todo)), progress, desc="placement rigs", unit="mesh")
-        results = run_tasks(_unplaced_task, [(m, str(root)) for m in todo], jobs=jobs, scheduler=scheduler)
+        results = run_tasks(_unplaced_task, [(m, str(root), tables) for m in todo], jobs=jobs,
+                            scheduler=scheduler)
         for (i, row), _ in zip(results, bar):
             if not isinstance(row, dict):
                 raise ConfigError(f"learn placement: {todo[i]} failed: {getattr(row, 'message', row)}")
@@ -182,7 +188,7 @@ def build_cases(models: list[str] | None = None, *, settings: PlacementSettings 
                 print(f"[rigjax] placement: {m} does not rig ({row['error']}); left out", file=sys.stderr)
             continue
         skel = skeletons.setdefault(row["template"], load_skeleton(row["template"]))
-        cases.append(_case(row, skel, _ground_truth(m, root), s.tolerance))
+        cases.append(_case(row, skel, dev_ground_truth(m, root), s.tolerance))
     return cases
 
 
@@ -224,8 +230,9 @@ def validate(cases: list[PlacementCase], settings: PlacementSettings | None = No
 
 
 def write_tables(cases: list[PlacementCase], out: str | Path, settings: PlacementSettings | None = None,
-                 note: str = "") -> list[Path]:
-    """Learn every template the cases hold and write ``out/<template>.toml``; the paths written."""
+                 note: str = "", rest: dict[str, np.ndarray] | None = None) -> list[Path]:
+    """Learn every template the cases hold and write ``out/<template>.toml`` (with ``rest[template]``
+    (J, 3), the learned rest pose the cases were refined against, as its ``[rest]``); the paths."""
     s = PlacementSettings() if settings is None else settings
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
@@ -237,7 +244,8 @@ def write_tables(cases: list[PlacementCase], out: str | Path, settings: Placemen
                 f"(ridge {s.ridge:g}, mapped_weight {s.mapped_weight:g}; loss {rep['loss_before']:.3f} -> "
                 f"{rep['loss_after']:.3f}, {rep['steps']} BFGS steps).")
         path = folder / f"{name}.toml"
-        path.write_text(placement_table(skel, C, text + ("\n" + note if note else "")))
+        path.write_text(placement_table(skel, C, text + ("\n" + note if note else ""),
+                                        rest=(rest or {}).get(name)))
         paths.append(path)
     return paths
 
@@ -272,9 +280,10 @@ def run_learn_placement(cfg: dict, out: str | Path | None = None, *, progress: b
     elif not isinstance(models, list) or not all(isinstance(m, str) for m in models):
         raise ConfigError(f"{where}: [data] models must be \"dev\" or a list of dev artist models")
     settings = placement_settings(cfg)
-    cases = build_cases(models, settings=settings, cache=data.get("cache") or None,
-                        shared=shared if shared is not None else data.get("shared"), jobs=jobs,
-                        scheduler=scheduler, progress=progress)
+    shared = shared if shared is not None else data.get("shared")
+    rest, tables = _learn_rest_pose(cfg, models, shared, out, progress)
+    cases = build_cases(models, settings=settings, cache=data.get("cache") or None, shared=shared,
+                        jobs=jobs, scheduler=scheduler, progress=progress, tables=tables)
     learned = {}
     for name in sorted({c.skeleton.name for c in cases}):
         learned[name], rep = learn_placement(cases, name, settings)
@@ -286,9 +295,57 @@ def run_learn_placement(cfg: dict, out: str | Path | None = None, *, progress: b
     if out is None:
         for name, C in learned.items():
             skel = next(c.skeleton for c in cases if c.skeleton.name == name)
-            sys.stdout.write(placement_table(skel, C, note))
+            sys.stdout.write(placement_table(skel, C, note, rest=rest.get(name)))
     else:
-        for p in write_tables(cases, out, settings, note=note):
+        for p in write_tables(cases, out, settings, note=note, rest=rest):
             if progress:
                 print(f"wrote {p}", file=sys.stderr)
     return learned
+
+
+def rest_settings(cfg: dict) -> tuple[bool, RestSettings]:
+    """``[rest]`` of a placement learning configuration: whether to learn the template's rest pose
+    first (``learn``) and its :class:`~rigjax.learn.proportions.RestSettings`, checked."""
+    where = cfg.get("_path", "<config>")
+    sec = dict(cfg.get("rest", {}))
+    learn = sec.pop("learn", False)
+    if not isinstance(learn, bool):
+        raise ConfigError(f"{where}: [rest] learn must be true or false")
+    fields = {f.name for f in dataclasses.fields(RestSettings)}
+    unknown = set(sec) - fields
+    if unknown:
+        known = ", ".join(["learn", *sorted(fields)])
+        raise ConfigError(f"{where}: [rest] unknown keys {sorted(unknown)} (known: {known})")
+    values = {}
+    for k, v in sec.items():
+        kind = int if k in ("iterations", "max_steps") else float
+        if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v) or v < 0:
+            raise ConfigError(f"{where}: [rest] {k} must be a non-negative number, got {v!r}")
+        values[k] = kind(v)
+    return learn, RestSettings(**values)
+
+
+def _learn_rest_pose(cfg: dict, models, shared, out, progress: bool):
+    """With ``[rest] learn``: the rest pose of each template learned from the dev rigs
+    (:mod:`rigjax.learn.proportions`), written as rest-only tables (``out`` or a temporary folder) for
+    the placement rigs to be refined against. Returns ({template: (J, 3)}, {template: table path}
+    or None)."""
+    learn, s = rest_settings(cfg)
+    if not learn:
+        return {}, None
+    cases = build_rest_cases(models, shared=shared, progress=progress)
+    folder = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="rigjax-rest-"))
+    folder.mkdir(parents=True, exist_ok=True)
+    rest, tables = {}, {}
+    for name in sorted({c.skeleton.name for c in cases}):
+        theta, rep = learn_rest(cases, name, s, progress=progress)
+        skel = next(c.skeleton for c in cases if c.skeleton.name == name)
+        rest[name] = np.asarray(rest_positions(skel, theta)) - np.asarray(skel.positions)
+        if progress:
+            print(f"learn rest {name}: {len(rep['models'])} right rigs, training CD-J2J "
+                  f"{rep['loss'][0]:.3f} -> {rep['loss'][-1]:.3f}", file=sys.stderr)
+        path = folder / f"{name}.toml"
+        path.write_text(placement_table(skel, np.zeros((skel.n_joints, len(BASIS_NAMES))),
+                                        "rest pose only (the placement is learned next)", rest=rest[name]))
+        tables[name] = str(path)
+    return rest, tables
