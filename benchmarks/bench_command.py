@@ -11,6 +11,11 @@ the original does not do.
 
     .venv/bin/python benchmarks/bench_command.py --given [--models Model9,...] [--repeat 2]
     .venv/bin/python benchmarks/bench_command.py            # defaults: skeleton auto, orientation search
+    .venv/bin/python benchmarks/bench_command.py --given --stages --models Model1   # RSS stage by stage
+
+``--stages``: instead, one cold command per model (``rigjax.cli.main`` in a fresh process, cache
+warm) with the resident memory after each stage and each stage's own peak (Linux: ``VmHWM``
+reset through ``/proc/self/clear_refs`` at every mark).
 """
 
 from __future__ import annotations
@@ -95,6 +100,62 @@ print(json.dumps(rows))
 """
 
 
+STAGES_SCRIPT = r"""
+import json, sys, time
+def status():
+    d = {}
+    for line in open("/proc/self/status"):
+        k, _, v = line.partition(":")
+        if k in ("VmHWM", "VmRSS", "RssAnon", "RssFile"):
+            d[k] = int(v.split()[0]) / 1024
+    return d
+rows = []
+def mark(name):
+    d = status()
+    rows.append([name, d["VmHWM"], d["VmRSS"], d["RssAnon"], d["RssFile"]])
+    with open("/proc/self/clear_refs", "w") as f:
+        f.write("5")  # resets VmHWM: the next row's peak is its own stage's
+mark("python")
+import numpy
+mark("import numpy")
+import jax
+mark("import jax")
+from rigjax import cli, pipeline
+mark("import rigjax.pipeline")
+run, save = pipeline._Stages.run, pipeline.Rig.save
+def staged(self, name, fn, *a, **k):
+    out = run(self, name, fn, *a, **k)
+    mark(name)
+    return out
+def saved(self, out):
+    mark("rig() rest")
+    r = save(self, out)
+    mark("save")
+    return r
+pipeline._Stages.run, pipeline.Rig.save = staged, saved
+code = cli.main(json.loads(sys.argv[1]))
+mark("exit")
+print(json.dumps({"code": code, "rows": rows}))
+"""
+
+
+def stage_runs(models: list[str], given: bool, cache: Path, tmp: Path) -> None:
+    """Print, per model, one cold command's RSS after each stage and each stage's own peak (MiB)."""
+    env = dict(os.environ, RIGJAX_CACHE_DIR=str(cache))
+    env.pop("RIGJAX_NO_CACHE", None)
+    for k, m in enumerate([models[0], *models]):  # the first fills the cache, unmeasured
+        argv = command(CORPUS / f"{m}.obj", tmp / f"stages-{m}-{k}", given)[1:]
+        r = subprocess.run([sys.executable, "-c", STAGES_SCRIPT, json.dumps(argv)], env=env, check=True,
+                           capture_output=True, text=True)
+        if not k:
+            continue
+        rows = json.loads(r.stdout.strip().splitlines()[-1])["rows"]
+        print(f"{m}: {'stage':22s} {'peak':>6s} {'after':>6s} {'anon':>6s} {'file':>6s}  (MiB)")
+        for name, hwm, rss, anon, file in rows:
+            print(f"{'':{len(m) + 1}s} {name:22s} {hwm:6.0f} {rss:6.0f} {anon:6.0f} {file:6.0f}")
+        print(f"{'':{len(m) + 1}s} {'peak':22s} {max(r[1] for r in rows):6.0f}")
+
+
 def warm_runs(models: list[str], given: bool, cache: Path, tmp: Path) -> dict[str, dict]:
     """{model: {"s", "compiles", "skeleton"}} in one process that rigged ``WARMUP`` first."""
     env = dict(os.environ, RIGJAX_CACHE_DIR=str(cache))
@@ -112,8 +173,13 @@ def main() -> None:
     ap.add_argument("--models", default=",".join(MODELS))
     ap.add_argument("--repeat", type=int, default=2, help="measured cold runs per model")
     ap.add_argument("--json", type=Path, help="also write the rows here")
+    ap.add_argument("--stages", action="store_true", help="only: RSS stage by stage, one cold run per model")
     a = ap.parse_args()
     models = a.models.split(",")
+    if a.stages:
+        with tempfile.TemporaryDirectory(prefix="bench_command-") as d:
+            stage_runs(models, a.given, Path(d) / "jax-cache", Path(d))
+        return
     orig = original_walls()
     load0 = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="bench_command-") as d:

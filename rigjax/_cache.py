@@ -1,22 +1,37 @@
-"""The persistent XLA compilation cache, on request only (the CLI turns it on by default), and
-ahead-of-time exported kernels (:func:`exported_call`) beside it."""
+"""The persistent XLA compilation cache, on request only (the CLI turns it on by default),
+ahead-of-time exported kernels (:func:`exported_call`) beside it, and the memory a run can give
+back between its stages (:func:`release_memory`, also on request only)."""
 
 from __future__ import annotations
 
+import ctypes
+import gc
 import hashlib
 import importlib.util
 import os
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import jax
 
+try:  # JAX's private caches of lowered modules (see release_memory); a version without them skips
+    from jax._src import pjit as _pjit
+    from jax._src.interpreters import pxla as _pxla
+except ImportError:  # pragma: no cover - depends on the JAX version
+    _pjit = _pxla = None
+
 #: The folder of serialized ``jax.export`` kernels (None: off; see :func:`enable_compilation_cache`).
 _AOT: dict[str, Any] = {"folder": None, "source": None}
 #: {(name, tree, signature, x64, static): the deserialized kernel, jitted, or False where exporting
 #: failed (then the kernel runs plainly)} of this process.
 _LOADED: dict[tuple, Callable] = {}
+#: Whether :func:`stage_done` releases memory (:func:`release_between_stages`; the CLI turns it on).
+_RELEASE = {"between_stages": False}
+#: The pipeline's stages that run one after another on one graph (once per template), between which
+#: the discrete search's path tables are kept.
+_SAME_GRAPH_STAGES = frozenset({"orient", "screen"})
 
 
 def enable_compilation_cache(
@@ -134,3 +149,61 @@ def aot_enabled() -> bool:
     """Whether :func:`exported_call` goes through serialized exports in this process."""
     return _AOT["folder"] is not None
 
+
+def release_between_stages(on: bool = True) -> None:
+    """Make :func:`stage_done` (called by :func:`rigjax.rig` after every stage) run
+    :func:`release_memory`. Off by default: it empties caches of the whole process that make a
+    next rig in the same process faster, which an application decides (``rigjax rig`` of one mesh
+    turns it on)."""
+    _RELEASE["between_stages"] = bool(on)
+
+
+def stage_done(stage: str) -> None:
+    """The pipeline's call after each stage (its name): :func:`release_memory` when turned on."""
+    if _RELEASE["between_stages"]:
+        release_memory(search_tables=stage not in _SAME_GRAPH_STAGES)
+
+
+def release_memory(search_tables: bool = True, executables: bool = False) -> None:
+    """Give back memory that no later computation needs; no result changes (what is dropped is
+    made again when needed, only slower).
+
+    - JAX keeps every lowered module (with its own MLIR context, about 1.3 MB even for one eager
+      ``add``) beside its compiled executable; a rig lowers about 50 (tens of MB). The modules
+      are dropped; the executables stay (a jitted call dispatches to them without lowering). A
+      call that takes JAX's Python path again lowers and compiles anew (or loads from the
+      persistent cache).
+    - The kernels loaded by :func:`exported_call` (the refinement's: about 40 MB once loaded;
+      called once a rig): a next call loads them again from disk (about 0.5 s).
+    - ``search_tables``: the discrete search's path tables of the last graph (about 30 MB at
+      1024 spheres, :mod:`rigjax.penalties`), rebuilt by a next search on that graph (~60 ms).
+    - ``executables``: every compiled executable too (``jax.clear_caches()``, about 50 MB after a
+      rig): for when no JAX computation follows (``rigjax rig`` before it saves).
+    - glibc keeps freed heap pages (the stages' large temporaries) in the process:
+      ``malloc_trim(0)`` returns them to the system.
+    """
+    if executables:
+        jax.clear_caches()
+    _clear_lowerings()
+    if _LOADED:
+        _LOADED.clear()
+        gc.collect(1)  # the jitted wrappers sit in reference cycles: free their executables now
+    paths = getattr(sys.modules.get(f"{__package__}.penalties"), "_PATHS", None)  # when imported
+    if search_tables and paths is not None:
+        paths.clear()
+    _malloc_trim()
+
+
+def _clear_lowerings() -> None:
+    for owner, name in ((_pjit, "_pjit_lower"), (_pxla, "_cached_lowering_to_hlo")):
+        clear = getattr(getattr(owner, name, None), "cache_clear", None)
+        if clear is not None:
+            clear()
+
+
+def _malloc_trim() -> None:
+    try:
+        trim = ctypes.CDLL(None).malloc_trim  # glibc's; other C libraries have none
+    except (OSError, AttributeError):
+        return
+    trim(0)

@@ -15,12 +15,15 @@ from pathlib import Path
 from .errors import RigError
 
 
-def _start() -> None:
+def _start(release: bool = False) -> None:
     """What every computing command needs: the persistent compilation cache (on by default for
-    the command line; ``RIGJAX_NO_CACHE=1`` turns it off)."""
-    from ._cache import enable_compilation_cache  # imports JAX: only once a command runs
+    the command line; ``RIGJAX_NO_CACHE=1`` turns it off). ``release``: give memory back after
+    every stage of a rig (:func:`rigjax._cache.release_memory`; same results, a lower peak)."""
+    # imports JAX: only once a command runs
+    from ._cache import enable_compilation_cache, release_between_stages
 
     enable_compilation_cache()
+    release_between_stages(release)
 
 
 def _precheck(args) -> None:
@@ -42,12 +45,14 @@ def _precheck(args) -> None:
 def _cmd_rig(args) -> int:
     from ._output import is_batch
 
-    if not is_batch(args.mesh):
+    batch = is_batch(args.mesh)
+    if not batch:
         _precheck(args)
-    _start()
-    if is_batch(args.mesh):
+    _start(release=not batch)  # one rig: nothing it builds is needed after it
+    if batch:
         return _rig_batch(args)
     args.mesh = args.mesh[0]
+    from ._cache import release_memory
     from .io.pinocchio import read_skeleton_out
     from .params import default_options
     from .pipeline import rig
@@ -70,6 +75,7 @@ def _cmd_rig(args) -> int:
         beam_width=args.beam_width, rotate=_parse_rotate(args.rotate), up=args.up, forward=args.forward,
         verbose=not args.quiet,
     )
+    release_memory(executables=True)  # saving computes with numpy only: a lower peak while it draws
     out = r.save(args.out)
     v = r.report.get("verdict", {})
     if v.get("status") == "doubtful":

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from . import deform, preview
+from ._cache import stage_done
 from ._x64 import float64
 from .errors import EmbeddingError, RefinementError, RigError, SkinningError
 from .geometry import map_hints, rotation_about_axis
@@ -258,6 +259,7 @@ class _Stages:
         self.timings[name] = self.timings.get(name, 0.0) + dt
         if self.verbose:
             print(f"[rigjax] {name:<12s} {dt:7.3f} s", file=sys.stderr, flush=True)
+        stage_done(name)  # gives memory back when the application asked for it (the CLI does)
         return out
 
     def total(self) -> float:

@@ -25,18 +25,26 @@ _SIGNS = np.array([[1 if (b >> a) & 1 else -1 for a in range(3)] for b in range(
 _PAIRS = np.array([(a, b) for a in range(8) for b in range(a + 1, 8)], dtype=np.int64)
 
 
+#: Points of :func:`_min_dot` per batch: its temporaries take about 2.3 kB a point (every leaf of a
+#: 13k-vertex mesh at once, ~40k, took ~90 MB); each point's result is independent of the batch.
+_MIN_DOT_BATCH = 4096
+
+
 def _min_dot(field: DistanceField, P: np.ndarray, rad: np.ndarray | float) -> np.ndarray:
     """Smallest pairwise cosine between the field's gradients at the 8 points P + rad * (+-1, +-1, +-1).
 
     P (M, 3), rad (M,) or scalar -> (M,). A zero gradient counts as a zero unit vector (dot 0).
     """
     rad = np.broadcast_to(np.asarray(rad, dtype=np.float64), (len(P),))
-    Q = P[:, None, :] + rad[:, None, None] * _SIGNS[None]
-    g = field.gradient(Q.reshape(-1, 3)).reshape(len(P), 8, 3)
-    n = np.linalg.norm(g, axis=2, keepdims=True)
-    g = np.divide(g, n, out=np.zeros_like(g), where=n > 0)
-    dots = np.einsum("mpk,mpk->mp", g[:, _PAIRS[:, 0]], g[:, _PAIRS[:, 1]])
-    return dots.min(axis=1)
+    out = np.empty(len(P))
+    for a in range(0, len(P), _MIN_DOT_BATCH):
+        b = min(a + _MIN_DOT_BATCH, len(P))
+        Q = P[a:b, None, :] + rad[a:b, None, None] * _SIGNS[None]
+        g = field.gradient(Q.reshape(-1, 3)).reshape(b - a, 8, 3)
+        n = np.linalg.norm(g, axis=2, keepdims=True)
+        g = np.divide(g, n, out=np.zeros_like(g), where=n > 0)
+        out[a:b] = np.einsum("mpk,mpk->mp", g[:, _PAIRS[:, 0]], g[:, _PAIRS[:, 1]]).min(axis=1)
+    return out
 
 
 def _disagree(field, p, eps, sigma, slots, cell, min_dot) -> np.ndarray:

@@ -113,6 +113,19 @@ def test_medial_samples_brute_force(name, tol):
     assert np.all(np.diff(med.radii) <= 0)
 
 
+def test_min_dot_in_batches_is_the_same_as_at_once(monkeypatch):
+    """The leaves' gradient test runs in batches (memory): each leaf's result is unchanged, bit for bit."""
+    field = _shape_disc("capsule").field
+    lo, size, _, _ = field._np()
+    leaf = field.leaf_nodes()
+    centre, rad = lo[leaf] + 0.5 * size[leaf, None], size[leaf] * (0.5 * np.sqrt(3.0))
+    monkeypatch.setattr("rigjax.spheres._MIN_DOT_BATCH", len(leaf) + 1)
+    whole = _min_dot(field, centre, rad)
+    monkeypatch.setattr("rigjax.spheres._MIN_DOT_BATCH", 7)  # not a divisor: a short last batch
+    assert len(leaf) > 7 * 3
+    assert _min_dot(field, centre, rad).tobytes() == whole.tobytes()
+
+
 def test_face_grid_has_no_duplicates():
     for n in (1, 2, 3, 11):
         g = _face_grid(n)
