@@ -11,6 +11,7 @@ and the original's ``TIMING`` (distfield + medial + pack + graph, one core) from
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import statistics
 import time
@@ -48,6 +49,8 @@ def main() -> None:
         raise SystemExit(f"needs {SHARED} (reference data)")
     head = " ".join(f"{s:>9}" for s in STAGES)
     cols = f"{'total':>7} {'cpu':>6} | {'original':>8} {'ratio':>6}"
+    # Other processes on a shared machine slow every stage: say how busy it was.
+    print(f"load average at start: {os.getloadavg()[0]:.2f} ({os.cpu_count()} cores)")
     print(f"{'mesh':8} {head} {cols} | nodes, medial, spheres (ours/original)")
     ours_tot, orig_tot = {}, {}
     for name in args.meshes:
@@ -76,6 +79,7 @@ def main() -> None:
         mr = statistics.median(orig_tot[n] for n in models)
         n = len(models)
         print(f"median over {n} Cosmic Blobs models: ours {mo:.3f} s, original {mr:.3f} s ({mo / mr:.2f}x)")
+    print(f"load average at end: {os.getloadavg()[0]:.2f}")
 
 
 if __name__ == "__main__":

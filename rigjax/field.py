@@ -249,8 +249,11 @@ class DistanceField(eqx.Module):
             if len(active) == 0:
                 break
             n = node[active]
-            mid = lo[n] + 0.5 * size[n, None]
-            n = child[n] + (q[active] > mid) @ _BITS
+            # The octant, one axis at a time (~3x faster than (q > mid) @ _BITS on an (M, 3) array).
+            half, corner, qa = 0.5 * size[n], lo[n], q[active]
+            n = child[n]
+            for axis in range(3):
+                n += (qa[:, axis] > corner[:, axis] + half).astype(np.int64) << axis
             node[active] = n
             active = active[child[n] >= 0]
         return node
@@ -393,20 +396,26 @@ def build_distance_field(
             if level == 0:
                 split = np.arange(n)  # the root is always split
             else:
-                interp = vals @ w_inner.T  # (n, 19)
+                # einsum, not a BLAS matmul: OpenBLAS's threads (woken by a (n, 8) x (8, 19) product) spin
+                # on the other core and slowed the exact queries by ~20% on 2 busy cores.
+                interp = np.einsum("nb,jb->nj", vals, w_inner)  # (n, 19)
                 if exact.closed:
                     # The signed distance of a closed surface is 1-Lipschitz: corner values bound it at
                     # the other lattice points. Where the bounds already keep |interp - exact| <= tol, the
                     # point cannot cause a split and is only queried if the cell splits anyway.
-                    up = (vals[:, None, :] + d_inner[None] * h).min(axis=2)
-                    down = (vals[:, None, :] - d_inner[None] * h).max(axis=2)
+                    up, down = _lipschitz_bounds(vals, d_inner * h)
                     sure = (up - interp <= tol - margin) & (interp - down <= tol - margin)
                 else:
                     sure = np.zeros((n, len(inner)), dtype=bool)
                 work = np.flatnonzero(~sure.all(axis=1))
                 # Entirely outside (centre further out than the half diagonal): not refined.
+                half_diag = h * 0.5 * math.sqrt(3.0)
+                if exact.closed:
+                    # The centre is half a diagonal from every corner: a corner further out than a whole
+                    # diagonal proves it (its centre, unique to the cell, is then never queried).
+                    work = work[~(vals[work].max(axis=1) > 2.0 * half_diag + margin)]
                 cache.fill(lat, work, np.full(len(work), _LATTICE_CENTRE))
-                test = work[~(lat[work, _LATTICE_CENTRE] > h * 0.5 * math.sqrt(3.0))]
+                test = work[~(lat[work, _LATTICE_CENTRE] > half_diag)]
                 rows, cols = np.nonzero(~sure[test])
                 cache.fill(lat, test[rows], inner[cols])
                 err = np.abs(interp[test] - lat[test][:, inner])
@@ -441,6 +450,21 @@ def build_distance_field(
     table = _lookup_table(lo, size, child, table_level)
     arrays = (lo, size, child, corners, table, counts)
     return DistanceField(*(jnp.asarray(a) for a in arrays), depth=depth, table_level=table_level)
+
+
+def _lipschitz_bounds(vals: np.ndarray, reach: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of a 1-Lipschitz function from its values at the 8 corners: (n, 8), (P, 8) -> (n, P) twice.
+
+    ``reach[j, b]`` is the distance from point j to corner b. ``min_b (vals[:, b] + reach[j, b])`` and
+    ``max_b (vals[:, b] - reach[j, b])``, one corner at a time: the same values as reducing an (n, P, 8)
+    array (min and max do not round), ~4x faster.
+    """
+    up = vals[:, :1] + reach[None, :, 0]
+    down = vals[:, :1] - reach[None, :, 0]
+    for b in range(1, vals.shape[1]):
+        np.minimum(up, vals[:, b : b + 1] + reach[None, :, b], out=up)
+        np.maximum(down, vals[:, b : b + 1] - reach[None, :, b], out=down)
+    return up, down
 
 
 class _LevelCache:

@@ -47,11 +47,12 @@ def _min_dot(field: DistanceField, P: np.ndarray, rad: np.ndarray | float) -> np
     return out
 
 
-def _disagree(field, p, eps, sigma, slots, cell, min_dot) -> np.ndarray:
+def _disagree(field, p, eps, sigma, slots, cell, min_dot, hess=None) -> np.ndarray:
     """(M,) bool: smallest pairwise cosine of the gradients at p + eps (+-1, +-1, +-1) <= min_dot.
 
     ``cell[tau]`` (M,) is the leaf holding the offsets whose coordinates in ``tau`` are negative (all
-    coordinates outside ``sigma`` are off any cell boundary). First one gradient per slot, at a
+    coordinates outside ``sigma`` are off any cell boundary). ``hess`` (N,), optional: each node's
+    :func:`_hessian_bound`, valid at least at the leaves in ``cell``. First one gradient per slot, at a
     representative offset, with a rigorous bound on how far the other offsets' directions can turn
     (second derivatives of the trilinear cell); only the undecided points get all 8 gradients.
     """
@@ -66,8 +67,9 @@ def _disagree(field, p, eps, sigma, slots, cell, min_dot) -> np.ndarray:
         n = np.linalg.norm(gt, axis=1)
         g.append(np.divide(gt, n[:, None], out=np.zeros_like(gt), where=n[:, None] > 0))
         # |change of the unit gradient| <= 2 |H| dx / |g|.
+        hb = _hessian_bound(corners[c], sc) if hess is None else hess[c]
         with np.errstate(divide="ignore"):
-            turn.append(np.where(n > 0, 2.0 * _hessian_bound(corners[c], sc) * spread / n, np.inf))
+            turn.append(np.where(n > 0, 2.0 * hb * spread / n, np.inf))
     g, turn = np.stack(g, 1), np.stack(turn, 1)
     a, b = np.triu_indices(len(slots), k=1)
     d = np.einsum("mpk,mpk->mp", g[:, a], g[:, b])
@@ -182,6 +184,10 @@ def medial_samples(
     # offset point p + eps * sign depends only on the signs of those coordinates (slot tau = the bits
     # with sign -1), so each slot is located once.
     mask = on @ np.array([1, 2, 4])
+    # The Hessian bound is per cell: computed once per leaf instead of once per point and slot.
+    leaves = field.leaf_nodes()
+    hess = np.zeros(len(size_all))
+    hess[leaves] = _hessian_bound(corners[leaves], size_all[leaves])
     keep = np.zeros(len(P), dtype=bool)
     R = float(1 << field.depth)  # every cell boundary is a multiple of 1 / R
     near = np.abs(P * R - np.round(P * R)) <= eps * R * (1 + 1e-9)
@@ -198,7 +204,7 @@ def medial_samples(
         cell = {0: owner[rows]}
         for tau in slots[1:]:
             cell[tau] = field.locate(p + eps * _SIGNS[7 - tau])
-        keep[rows] = _disagree(field, p, eps, sigma, slots, cell, min_dot)
+        keep[rows] = _disagree(field, p, eps, sigma, slots, cell, min_dot, hess)
     P, depth = P[keep], depth[keep]
     # A point on the faces of two leaves (possible when the step divides the cell sizes) counts once.
     _, first = np.unique(P, axis=0, return_index=True)

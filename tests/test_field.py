@@ -129,6 +129,34 @@ def test_box_field_accuracy_and_gradient():
     np.testing.assert_allclose(f.gradient(q)[0] / np.linalg.norm(f.gradient(q)[0]), [1, 0, 0], atol=0.05)
 
 
+def test_locate_brute_force():
+    """Each point's leaf, against every leaf's box: lo < q <= lo + size per axis (split planes go down)."""
+    _, f = _reference_field("test")
+    lo, size, child, _ = f._np()
+    n = f.stats["nodes"]
+    leaf = np.flatnonzero(child[:n] < 0)
+    rng = np.random.default_rng(7)
+    q = rng.uniform(0, 1, (600, 3))
+    R = 1 << f.depth
+    q[:300] = np.round(q[:300] * R) / R  # on the finest lattice: on many split planes at once
+    q[:20, 0] = 0.0  # the box's low faces belong to the first cell
+    got = f.locate(q)
+    l, s = lo[leaf][None], size[leaf][None, :, None]
+    inside = ((q[:, None] > l) | ((q[:, None] == 0) & (l == 0))) & (q[:, None] <= l + s)
+    inside = inside.all(axis=2)
+    assert (inside.sum(axis=1) == 1).all()
+    np.testing.assert_array_equal(got, leaf[inside.argmax(axis=1)])
+
+
+def test_lipschitz_bounds_equal_the_reduction():
+    rng = np.random.default_rng(8)
+    vals = rng.normal(0, 0.05, (500, 8))
+    reach = rng.uniform(0, 0.02, (19, 8))
+    up, down = fieldmod._lipschitz_bounds(vals, reach)
+    assert up.tobytes() == (vals[:, None, :] + reach[None]).min(axis=2).tobytes()
+    assert down.tobytes() == (vals[:, None, :] - reach[None]).max(axis=2).tobytes()
+
+
 def test_split_rule_brute_force():
     """Every leaf passes the 19-point test (or is outside / at max depth); every parent fails it."""
     mesh = _box()
