@@ -82,3 +82,10 @@ def axis_vector(name: str) -> np.ndarray:
     if key not in AXES:
         raise ValueError(f"axis must be one of +x, -x, +y, -y, +z, -z, got {name!r}")
     return AXES[key].copy()
+
+
+def embedding_span(joints, vertices) -> float:
+    """Bbox diagonal of the joints (J, 3) over the mesh's (V, 3), in one frame: how much of the
+    character a skeleton covers (the verdict's ``span``; a collapsed embedding covers a part)."""
+    ext = np.linalg.norm(np.ptp(np.asarray(vertices, dtype=np.float64), axis=0))
+    return float(np.linalg.norm(np.ptp(np.asarray(joints, dtype=np.float64), axis=0)) / max(ext, 1e-12))

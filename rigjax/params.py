@@ -288,13 +288,17 @@ class OrientParams:
 class TemplateParams:
     """``skeleton="auto"`` (:mod:`rigjax.template_select`): the built-in templates tried, each
     template's median right-rig penalty, and whether scores are normalised by it. ``variants``:
-    template -> the template it varies (tried only when that one ranks first)."""
+    template -> the template it varies (tried only when that one ranks first). ``min_span`` /
+    ``span_tie_gap``: a collapsed best template loses a near tie to one that spans the mesh
+    (:func:`rigjax.template_select.rank_templates`)."""
 
     candidates: tuple[str, ...] = _c()
     variants: FrozenMap = _c(values="str")
     typical_penalty: FrozenMap = _c(gt=0)
     min_penalty: float = _c(ge=0)
     normalize: bool = _c()
+    min_span: float = _c(ge=0, le=2)
+    span_tie_gap: float = _c(ge=0)
 
 
 @dataclass(frozen=True)

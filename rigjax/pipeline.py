@@ -24,11 +24,11 @@ from . import deform, preview
 from ._cache import stage_done
 from ._x64 import float64
 from .errors import EmbeddingError, RefinementError, RigError, SkinningError
-from .geometry import map_hints, rotation_about_axis
+from .geometry import embedding_span, map_hints, rotation_about_axis
 from .io import gltf, pinocchio
 from .mesh import Mesh, load_mesh, mesh_from_arrays, write_obj
 from .motion import load_motion
-from .orient import frame_check, frame_rotation, orient, screen
+from .orient import OrientResult, frame_check, frame_rotation, orient, rotate_points, screen
 from .params import EmbeddingParams, Options, load_options
 from .placement import load_placement, load_rest, place_inside
 from .refine import refine_embedding
@@ -525,7 +525,7 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
                 if auto_template and v in names and k in names}
     for t in [t for t in templates if t.name not in variants] + [t for t in templates if t.name in variants]:
         if t.name in variants:
-            ranked = rank_templates(_penalties(found), opts.template)
+            ranked = rank_templates(_penalties(found), opts.template, _spans(found, base.vertices))
             if not np.isfinite(ranked[0]["penalty"]) or ranked[0]["template"] != variants[t.name]:
                 continue
         red = reduce_skeleton(t)
@@ -568,7 +568,7 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
             else f"{m.source}: no template fits ({names})",
             joint=templates[0].names[0], best_penalty=0.0,
         )
-    ranking = rank_templates(pens, opts.template)
+    ranking = rank_templates(pens, opts.template, _spans(found, base.vertices))
     skel = next(t for t in templates if t.name == ranking[0]["template"])
     if auto_template:
         report["templates"] = ranking
@@ -590,6 +590,19 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
     if np.allclose(res.R, np.eye(3), atol=1e-12):
         return skel, None, m, disc, choice
     return skel, res.R, None, None, choice
+
+
+def _spans(found: dict, vertices) -> dict[str, float]:
+    """Each template's embedding span (:func:`rigjax.geometry.embedding_span`) in its own frame."""
+    out = {}
+    for name, res in found.items():
+        if res is None:
+            continue
+        if isinstance(res, OrientResult):
+            out[name] = embedding_span(res.embedding.joints, rotate_points(vertices, res.R))
+        else:
+            out[name] = embedding_span(res.joints, vertices)
+    return out
 
 
 def _discretize(m: Mesh, opts: Options, stages) -> Any:

@@ -14,7 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import EmbeddingError
-from .orient import orient
+from .geometry import embedding_span
+from .orient import orient, rotate_points
 from .params import OrientParams, TemplateParams, default_options
 from .search import discrete_embed
 
@@ -31,13 +32,33 @@ def template_score(name: str, penalty: float, params: TemplateParams | None = No
     return float(max(penalty, params.min_penalty) / typ)
 
 
-def rank_templates(results: dict, params: TemplateParams | None = None) -> list[dict]:
+def rank_templates(results: dict, params: TemplateParams | None = None,
+                   spans: dict | None = None) -> list[dict]:
     """Rank ``{template name: penalty}`` (each template's best discrete penalty, e.g. from
-    :func:`rigjax.orient.orient`): ``[{"template", "penalty", "score"}, ...]``, best first."""
+    :func:`rigjax.orient.orient`): ``[{"template", "penalty", "score", "span"}, ...]``, best first.
+
+    ``spans``: ``{template name: span}`` of each template's embedding
+    (:func:`rigjax.geometry.embedding_span`). When
+    the best-scoring template has collapsed into a part of the mesh (span < ``[template] min_span``)
+    and a template that spans it scores within ``span_tie_gap``, the spanning one ranks first: a near
+    tie in penalty is decided by which template describes the whole character (dev: the stegosaurus,
+    human 0.360 with span 0.37 against quadruped 0.394 with span 0.61; right rigs span >= 0.72, and no
+    other dev choice changes, benchmarks/bench_trust_e2e.py)."""
+    p = default_options().template if params is None else params
+    spans = spans or {}
     rows = [
-        dict(template=k, penalty=float(v), score=template_score(k, v, params)) for k, v in results.items()
+        dict(template=k, penalty=float(v), score=template_score(k, v, p), span=spans.get(k))
+        for k, v in results.items()
     ]
     rows.sort(key=lambda r: r["score"])
+    best = rows[0] if rows else None
+    if best is not None and best["span"] is not None and best["span"] < p.min_span:
+        for i, r in enumerate(rows[1:], start=1):
+            if r["score"] - best["score"] > p.span_tie_gap:
+                break
+            if r["span"] is not None and r["span"] >= p.min_span:
+                rows.insert(0, rows.pop(i))
+                break
     return rows
 
 
@@ -48,16 +69,18 @@ def select_template(graph, vertices, templates: dict, weights=None, *, orient_fr
     ``orient_frame``, and rank them. Returns ``(ranking, {name: OrientResult or Embedding})``;
     ``ranking[0]["template"]`` is the choice and ``ranking[0]["score"] - ranking[1]["score"]`` the
     margin (see rigjax.verdict ``template_gap``)."""
-    out, pens = {}, {}
+    out, pens, spans = {}, {}, {}
     for name, red in templates.items():
         try:
             if orient_frame:
                 r = orient(graph, red, vertices, weights, params=orient_params, embed_params=embed_params)
                 pens[name] = r.penalty
+                spans[name] = embedding_span(r.embedding.joints, rotate_points(vertices, r.R))
             else:
                 r = discrete_embed(graph, red, weights, params=embed_params, fallback=False)
                 pens[name] = r.penalty
+                spans[name] = embedding_span(r.joints, vertices)
             out[name] = r
         except EmbeddingError:
             pens[name] = np.inf
-    return rank_templates(pens, params), out
+    return rank_templates(pens, params, spans), out

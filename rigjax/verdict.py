@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .geometry import embedding_span
 from .params import VerdictParams, default_options
 
 BASIS_NAMES = ("dist", "global_dot", "sym", "double", "foot", "dup", "dot", "extrem", "disjoint")
@@ -45,7 +46,7 @@ def rig_signals(names, parents, joints, vertices, *, symmetric=None, signed_dist
     par = np.asarray(parents)
     s: dict = {}
     ext_v = np.ptp(V, axis=0)
-    s["span"] = float(np.linalg.norm(np.ptp(J, axis=0)) / max(np.linalg.norm(ext_v), 1e-12))
+    s["span"] = embedding_span(J, V)
     s["span_height"] = float(np.ptp(J[:, 1]) / max(ext_v[1], 1e-12))
     if signed_distance is not None:
         P = bone_samples(J, par)

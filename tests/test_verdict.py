@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from conftest import require_shared
 
 from rigjax.orient import rotate_points, rotated_graph, yaw
 from rigjax.procedural import make_biped
@@ -87,3 +88,32 @@ def test_poor_fit_of_the_automatic_template_says_no_template_fits(biped):
     ok = verdict(_signals(skel, c.normalized_joints(m), m.vertices, d, good, template="human",
                           typical_penalty=0.0152, front_score=3.0, axis_gap=0.2))
     assert ok["status"] == "ok", ok
+
+
+def test_a_collapsed_template_loses_a_near_tie_to_one_that_spans_the_mesh():
+    # The dev stegosaurus: the human collapses into a part (span 0.37) at 0.360, the quadruped
+    # spans it (0.61) at 0.394.
+    pens = {"human": 0.360, "quadruped": 0.394}
+    assert rank_templates(pens)[0]["template"] == "human"  # no spans: the penalty alone
+    r = rank_templates(pens, spans={"human": 0.37, "quadruped": 0.61})
+    assert [x["template"] for x in r] == ["quadruped", "human"] and r[0]["span"] == 0.61
+    # not a near tie (a human with big accessories: 0.108 vs 0.6): the penalty decides
+    assert rank_templates({"human": 0.108, "quadruped": 0.6},
+                          spans={"human": 0.43, "quadruped": 0.7})[0]["template"] == "human"
+    # both collapsed, or the best spans the mesh: the penalty decides
+    assert rank_templates(pens, spans={"human": 0.37, "quadruped": 0.45})[0]["template"] == "human"
+    assert rank_templates(pens, spans={"human": 0.8, "quadruped": 0.9})[0]["template"] == "human"
+
+
+def test_auto_template_picks_the_quadruped_for_the_dev_stegosaurus():
+    require_shared("corpus", "rigged_more")
+    from rigjax.evaluate import shared_root
+    from rigjax.learn.data import dev_ground_truth
+    from rigjax.pipeline import rig
+
+    gt = dev_ground_truth("quaternius_stegosaurus", shared_root(None, dev_fallback=True))
+    r = rig(gt.mesh_path, "auto", rotate=gt.input_rotation if gt.input_rotation is not None else np.eye(3))
+    assert r.skeleton.name in ("quadruped", "horse")
+    ranks = {x["template"]: x for x in r.report["templates"]}
+    assert ranks["human"]["score"] < ranks[r.skeleton.name]["score"]  # won on the span, not the penalty
+    assert r.report["verdict"]["status"] == "doubtful"  # still a near tie: the verdict says so
