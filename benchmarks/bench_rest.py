@@ -16,9 +16,10 @@ Measured (2026-12-17, 28 dev rigs, trust 0.05, 2 Gauss-Newton steps; placement r
     ridge 4  human      right 12/16 -> 12/16  median CD-J2J refined 4.42 -> 4.42, placed 3.90 -> 3.97
     ridge 4  quadruped  right 12/12 -> 12/12  median CD-J2J refined 5.14 -> 5.24, placed 4.43 -> 4.49
 
-The training error falls on every fold (humans 3.95 -> 3.86, quadrupeds 5.2 -> 4.9) and the held-out
-error does not: the learned rest pose does not carry across asset families, and the placement after it
-already moves the joints along their bones. Not shipped ([placement] rest_pose = false).
+The training error falls on every fold but the pug's (humans e.g. 3.95 -> 3.86, quadrupeds 5.23 ->
+4.83) and the held-out error does not: the learned rest pose does not carry across asset families, and
+the placement after it already moves the joints along their bones. Not shipped ([placement]
+rest_pose = false).
 """
 
 from __future__ import annotations
