@@ -157,6 +157,7 @@ def offsets_matrix(skeleton: Skeleton) -> np.ndarray:
     return M
 
 
+@float64
 def rest_positions(skeleton: Skeleton, theta) -> jnp.ndarray:
     """(J, 3) the template's joints (template units) with the shared offsets ``theta`` (P,)."""
     M = jnp.asarray(offsets_matrix(skeleton))
@@ -190,6 +191,7 @@ def linearise(case: RestCase, theta, options: Options | None = None) -> tuple[np
     return np.asarray(f(t)), np.asarray(jax.jacfwd(f)(t))
 
 
+@float64
 def case_loss(case: RestCase, joints_artist) -> float:
     """CD-J2J (% of the size) of joints in the artist's frame against the artist's joints."""
     G = case.artist_joints
@@ -238,6 +240,7 @@ def fit_offsets(lins: list[tuple[RestCase, np.ndarray, np.ndarray]], theta, sett
     return np.asarray(base + radius * jnp.tanh(sol.value))
 
 
+@float64
 def learn_rest(cases: list[RestCase], template: str, settings: RestSettings | None = None,
                options: Options | None = None, progress: bool = False,
                start: tuple[np.ndarray, list] | None = None) -> tuple[np.ndarray, dict]:
