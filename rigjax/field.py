@@ -315,7 +315,8 @@ class DistanceField(eqx.Module):
             c = self.child[node]
             mid = self.lo[node] + 0.5 * self.size[node][:, None]
             octant = jnp.sum(jnp.where(q > mid, bits, 0), axis=1)
-            return jnp.where(c >= 0, c + octant, node)
+            # the carry keeps its dtype: a field unpickled outside x64 holds int32 index arrays
+            return jnp.where(c >= 0, c + octant, node).astype(node.dtype)
 
         node = self.table[ijk[:, 0] + k * (ijk[:, 1] + k * ijk[:, 2])]
         node = jax.lax.fori_loop(0, self.depth - self.table_level, descend, node)

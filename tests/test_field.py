@@ -327,3 +327,20 @@ def test_is_closed_matches_counting_edges_by_rows():
         _, counts = np.unique(e, axis=0, return_counts=True)
         assert fieldmod._is_closed(faces) == bool((counts == 2).all())
     assert fieldmod._is_closed(perm[F]) and not fieldmod._is_closed(perm[F][1:])
+
+
+def test_a_pickled_field_evaluates_after_loading():
+    """Pickled inside x64 it is the same field; loaded outside x64 (int32 index arrays, float32 values)
+    its jitted lookup still runs (the descent keeps its carry's dtype) and agrees to float32."""
+    import pickle
+
+    f = build_distance_field(_box())
+    x = jnp.asarray(np.random.default_rng(4).random((64, 3)))
+    ref = np.asarray(jax.jit(lambda g, p: g.sdf(p))(f, x))
+    same = pickle.loads(pickle.dumps(f))
+    np.testing.assert_array_equal(np.asarray(jax.jit(lambda g, p: g.sdf(p))(same, x)), ref)
+    with jax.enable_x64(False):
+        narrow = pickle.loads(pickle.dumps(f))
+    assert narrow.child.dtype == jnp.int32
+    out = np.asarray(jax.jit(lambda g, p: g.sdf(p))(narrow, x))
+    np.testing.assert_allclose(out, ref, atol=1e-6)
