@@ -33,6 +33,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from rigjax.learn.placement import mapped_artist_joints
 from rigjax.learn.proportions import (
     RestSettings,
     build_rest_cases,
@@ -54,14 +55,7 @@ def placement_example(case, X_n):
     Xa = case.to_artist(X_n)
     depth = np.maximum(-np.asarray(case.field.value(X_n)), 0.0) / case.scale
     basis = np.asarray(placement_basis(Xa, skel.parents, depth, case.R, side_signs(skel)))
-    gt = case.gt  # a dev ground truth: the mapped artist joints
-    artist = np.full_like(Xa, np.nan)
-    names = list(gt.all_names)
-    for j, t in enumerate(skel.names):
-        g = gt.correspondence.get(t)
-        if g in names:
-            artist[j] = gt.all_joints[names.index(g)]
-    return PlacementExample(Xa, basis, artist, case.artist_joints, case.size)
+    return PlacementExample(Xa, basis, mapped_artist_joints(skel, case.gt), case.artist_joints, case.size)
 
 
 def placed(case, X_n, train_pairs, tol):

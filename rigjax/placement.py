@@ -43,7 +43,7 @@ from .skeleton import Skeleton
 __all__ = [
     "BASIS_NAMES", "PlacementExample", "placement_basis", "apply_placement", "place_joints", "place_inside",
     "placement_loss", "fit_placement", "load_placement", "placement_table", "side_signs", "chamfer_percent",
-    "mirror_map", "load_rest",
+    "mirror_map", "pad_joint_sets", "load_rest",
 ]
 
 #: The five placement directions, in coefficient order.
@@ -174,10 +174,22 @@ def chamfer_percent(joints, artist_joints, joints_mask, size):
     return 100.0 * 0.5 * (to_artist + from_artist) / size
 
 
-def mirror_map(skeleton: Skeleton) -> tuple[np.ndarray, np.ndarray]:
+def pad_joint_sets(sets: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """(n, G, 3) the joint sets (G_i, 3) padded with zeros to the largest, and the (n, G) mask of
+    the real rows (the ``joints_mask`` of :func:`chamfer_percent`)."""
+    G = max(len(x) for x in sets)
+    out, mask = np.zeros((len(sets), G, 3)), np.zeros((len(sets), G), bool)
+    for i, x in enumerate(sets):
+        out[i, : len(x)] = x
+        mask[i, : len(x)] = True
+    return out, mask
+
+
+def mirror_map(symmetric: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
     """The joints that carry their own learned row (the earlier of each symmetric pair and every
-    unpaired joint), and for each joint the one whose row it shares (itself, or its mirror)."""
-    sym = np.asarray(skeleton.symmetric, dtype=np.int64)
+    unpaired joint), and for each joint the one whose row it shares (itself, or its mirror).
+    ``symmetric``: :class:`~rigjax.skeleton.Skeleton`'s."""
+    sym = np.asarray(symmetric, dtype=np.int64)
     owner = np.where(sym >= 0, sym, np.arange(len(sym)))
     return np.unique(owner), owner
 
@@ -196,15 +208,10 @@ def fit_placement(examples: Sequence[PlacementExample], symmetric: Sequence[int]
     """
     if not examples:
         raise ConfigError("fit_placement: no examples")
-    J = examples[0].basis.shape[0]
-    sym = np.asarray(symmetric, dtype=np.int64)
-    rows, shared = np.unique(np.where(sym >= 0, sym, np.arange(J)), return_inverse=True)
-    G = max(len(e.artist_joints) for e in examples)
+    rows, owner = mirror_map(symmetric)
+    shared = np.searchsorted(rows, owner)  # each joint's row
     n = len(examples)
-    AJ, mG = np.zeros((n, G, 3)), np.zeros((n, G), bool)
-    for i, e in enumerate(examples):
-        AJ[i, : len(e.artist_joints)] = e.artist_joints
-        mG[i, : len(e.artist_joints)] = True
+    AJ, mG = pad_joint_sets([e.artist_joints for e in examples])
     A = np.stack([np.asarray(e.artist, np.float64) for e in examples])
     mA = np.all(np.isfinite(A), axis=-1)
     args = (jnp.asarray(np.stack([e.joints for e in examples])),

@@ -50,8 +50,8 @@ from ._common import progress as progress_bar
 from .data import _rigged_corpus_name, dev_ground_truth, dev_rigged_models, family, is_right_rig
 from .proportions import RestSettings, build_rest_cases, learn_rest, rest_positions
 
-__all__ = ["PlacementSettings", "PlacementCase", "unplaced_rig", "build_cases", "learn_placement",
-           "validate", "write_tables", "placement_settings", "run_learn_placement"]
+__all__ = ["PlacementSettings", "PlacementCase", "mapped_artist_joints", "unplaced_rig", "build_cases",
+           "learn_placement", "validate", "write_tables", "placement_settings", "run_learn_placement"]
 
 
 @dataclass(frozen=True)
@@ -123,16 +123,23 @@ class PlacementCase:
                     right=is_right_rig(joints, self.skeleton, self.gt, tolerance))
 
 
-def _case(row: dict, skeleton: Skeleton, gt, tolerance: float) -> PlacementCase:
-    joints = np.asarray(row["joints"], dtype=np.float64)
-    basis = np.asarray(placement_basis(joints, skeleton.parents, np.asarray(row["depth"]),
-                                       np.asarray(row["rotation"]), side_signs(skeleton)))
-    artist = np.full_like(joints, np.nan)
+def mapped_artist_joints(skeleton: Skeleton, gt) -> np.ndarray:
+    """(J, 3) the artist's joint mapped to each template joint through the correspondence (NaN rows:
+    none), in the ground truth's frame."""
+    artist = np.full((skeleton.n_joints, 3), np.nan)
     names = list(gt.all_names)
     for j, t in enumerate(skeleton.names):
         g = gt.correspondence.get(t)
         if g in names:
             artist[j] = gt.all_joints[names.index(g)]
+    return artist
+
+
+def _case(row: dict, skeleton: Skeleton, gt, tolerance: float) -> PlacementCase:
+    joints = np.asarray(row["joints"], dtype=np.float64)
+    basis = np.asarray(placement_basis(joints, skeleton.parents, np.asarray(row["depth"]),
+                                       np.asarray(row["rotation"]), side_signs(skeleton)))
+    artist = mapped_artist_joints(skeleton, gt)
     ex = PlacementExample(joints, basis, artist, np.asarray(gt.joints, np.float64), float(gt.L))
     return PlacementCase(row["model"], skeleton, ex, is_right_rig(joints, skeleton, gt, tolerance), gt)
 
@@ -250,21 +257,28 @@ def write_tables(cases: list[PlacementCase], out: str | Path, settings: Placemen
     return paths
 
 
-def placement_settings(cfg: dict) -> PlacementSettings:
-    """The ``[learn]`` table of a placement learning configuration, checked."""
+def _checked_settings(cfg: dict, section: str, cls, known: str, sec: dict | None = None):
+    """``cls(**[section])`` with every key a field of ``cls`` and every value a non-negative number
+    (ints for the int fields); ConfigError naming the file otherwise. ``known``: the keys listed."""
     where = cfg.get("_path", "<config>")
-    sec = cfg.get("learn", {})
-    fields = {f.name: f.type for f in dataclasses.fields(PlacementSettings)}
+    sec = cfg.get(section, {}) if sec is None else sec
+    fields = {f.name: f.type for f in dataclasses.fields(cls)}
     unknown = set(sec) - set(fields)
     if unknown:
-        raise ConfigError(f"{where}: [learn] unknown keys {sorted(unknown)} (known: {', '.join(fields)})")
+        raise ConfigError(f"{where}: [{section}] unknown keys {sorted(unknown)} (known: {known})")
     values = {}
     for k, v in sec.items():
-        kind = int if k == "max_steps" else float
+        kind = int if fields[k] == "int" else float
         if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v) or v < 0:
-            raise ConfigError(f"{where}: [learn] {k} must be a non-negative number, got {v!r}")
+            raise ConfigError(f"{where}: [{section}] {k} must be a non-negative number, got {v!r}")
         values[k] = kind(v)
-    return PlacementSettings(**values)
+    return cls(**values)
+
+
+def placement_settings(cfg: dict) -> PlacementSettings:
+    """The ``[learn]`` table of a placement learning configuration, checked."""
+    known = ", ".join(f.name for f in dataclasses.fields(PlacementSettings))
+    return _checked_settings(cfg, "learn", PlacementSettings, known)
 
 
 def run_learn_placement(cfg: dict, out: str | Path | None = None, *, progress: bool = True,
@@ -306,23 +320,12 @@ def run_learn_placement(cfg: dict, out: str | Path | None = None, *, progress: b
 def rest_settings(cfg: dict) -> tuple[bool, RestSettings]:
     """``[rest]`` of a placement learning configuration: whether to learn the template's rest pose
     first (``learn``) and its :class:`~rigjax.learn.proportions.RestSettings`, checked."""
-    where = cfg.get("_path", "<config>")
     sec = dict(cfg.get("rest", {}))
     learn = sec.pop("learn", False)
     if not isinstance(learn, bool):
-        raise ConfigError(f"{where}: [rest] learn must be true or false")
-    fields = {f.name for f in dataclasses.fields(RestSettings)}
-    unknown = set(sec) - fields
-    if unknown:
-        known = ", ".join(["learn", *sorted(fields)])
-        raise ConfigError(f"{where}: [rest] unknown keys {sorted(unknown)} (known: {known})")
-    values = {}
-    for k, v in sec.items():
-        kind = int if k in ("iterations", "max_steps") else float
-        if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v) or v < 0:
-            raise ConfigError(f"{where}: [rest] {k} must be a non-negative number, got {v!r}")
-        values[k] = kind(v)
-    return learn, RestSettings(**values)
+        raise ConfigError(f"{cfg.get('_path', '<config>')}: [rest] learn must be true or false")
+    known = ", ".join(["learn", *sorted(f.name for f in dataclasses.fields(RestSettings))])
+    return learn, _checked_settings(cfg, "rest", RestSettings, known, sec)
 
 
 def _learn_rest_pose(cfg: dict, models, shared, out, progress: bool):

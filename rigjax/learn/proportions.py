@@ -39,7 +39,7 @@ from ..evaluate import shared_root
 from ..mesh import mesh_from_arrays
 from ..params import Options, default_options
 from ..pipeline import as_mesh
-from ..placement import chamfer_percent, mirror_map
+from ..placement import chamfer_percent, mirror_map, pad_joint_sets
 from ..refine import _config, _pad_for, refine_joints
 from ..search import discrete_embed
 from ..skeleton import Skeleton, load_skeleton, reduce_skeleton
@@ -145,7 +145,7 @@ def build_rest_cases(models: list[str] | None = None, *, shared: str | Path | No
 def offsets_matrix(skeleton: Skeleton) -> np.ndarray:
     """(J * 3, P) the map from the shared free offsets (P = 3 x the joints that are neither the root
     nor the later of a symmetric pair) to every joint's offset; a mirror's x is negated."""
-    rows, mirror = mirror_map(skeleton)
+    rows, mirror = mirror_map(skeleton.symmetric)
     free = [j for j in rows if j != 0]
     M = np.zeros((skeleton.n_joints * 3, 3 * len(free)))
     for j in range(1, skeleton.n_joints):
@@ -213,12 +213,7 @@ def fit_offsets(lins: list[tuple[RestCase, np.ndarray, np.ndarray]], theta, sett
     ``lins``: (case, X0 (J, 3) artist frame, Jac (J, 3, P)) per training rig, one template.
     """
     skel = lins[0][0].skeleton
-    G = max(len(c.artist_joints) for c, _, _ in lins)
-    n = len(lins)
-    AJ, mG = np.zeros((n, G, 3)), np.zeros((n, G), bool)
-    for i, (c, _, _) in enumerate(lins):
-        AJ[i, : len(c.artist_joints)] = c.artist_joints
-        mG[i, : len(c.artist_joints)] = True
+    AJ, mG = pad_joint_sets([c.artist_joints for c, _, _ in lins])
     X0 = jnp.asarray(np.stack([x for _, x, _ in lins]))
     Jc = jnp.asarray(np.stack([j for _, _, j in lins]))
     sizes = jnp.asarray([c.size for c, _, _ in lins])
