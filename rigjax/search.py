@@ -23,6 +23,14 @@ partial embedding (tighter, and admissible by the same argument: the notes' "not
 admissible" does not hold for these monotone terms) but leaves out the joints whose parent is not
 placed.
 
+The exact search prunes with a tighter bound that is admissible by the same argument: an unplaced
+joint whose parent is placed carries its whole unplaced subtree, ``htree[j, b] = min_k (stat[j, k,
+b] + sum_{c child of j} htree[c, k])`` (a min-sum over the tree from the leaves up: the least
+single-joint total of the subtree with j's parent at b). It still pops states in the order of the
+simpler f (which finds complete embeddings early), so it expands a subset of the states the
+f-pruned search expands and proves the same optimum sooner: with the seed beam's embedding as the
+bound, 12 of the 30 dev meshes below are proved with no expansion at all.
+
 Exact (``beam_width = 0``, the default): best-first branch and bound with a budget. A layered beam
 of width ``exact_seed_beam`` gives a first complete embedding and bound U; then states are popped
 in f = g + h order (``pop_batch`` per kernel call) and children are kept only if f < U, U dropping
@@ -405,11 +413,31 @@ class _Problem:
         self.hfloor = np.zeros(C)
         for j in range(1, C):
             self.hfloor[j] = self.hmin[j][self.cands[self.parent[j]]].min()
+        # The exact search's bound over whole subtrees: htree[j, b] = the least single-joint total
+        # of j's subtree with j's parent at sphere b (a min-sum over the tree, children first).
+        # Every real increment is at least its single-joint total, so it is admissible, and it is
+        # never below hmin[j, b] plus the descendants' hfloor: the same optimum, proved sooner.
+        self.children = [[c for c in range(1, C) if self.parent[c] == j] for j in range(C)]
+        self.htree = np.full((C, n), np.inf)
+        for j in range(C - 1, 0, -1):
+            below = np.zeros(len(self.cands[j]))
+            for c in self.children[j]:
+                below = below + self.htree[c, self.cands[j]]
+            self.htree[j, self.cands[self.parent[j]]] = (self.stat[j] + below[:, None]).min(axis=0)
 
-    def h_after(self, m: int, sites: np.ndarray) -> np.ndarray:
-        """(R, K_m): heuristic after placing joint m at each candidate in states ``sites`` (R, C)."""
+    def h_after(self, m: int, sites: np.ndarray, tree: bool = False) -> np.ndarray:
+        """(R, K_m): heuristic after placing joint m at each candidate in states ``sites`` (R, C);
+        ``tree``: the subtree bound ``htree`` (the exact search) instead of ``hmin``/``hfloor``."""
         R, K = len(sites), len(self.cands[m])
         h = np.zeros((R, K))
+        if tree:  # each unplaced joint whose parent is placed carries its whole subtree
+            for j in range(m + 1, self.C):
+                pj = self.parent[j]
+                if pj < m:
+                    h += self.htree[j, sites[:, pj]][:, None]
+                elif pj == m:
+                    h += self.htree[j, self.cands[m]][None, :]
+            return h
         for j in range(m + 1, self.C):
             pj = self.parent[j]
             if pj < m:
@@ -420,26 +448,33 @@ class _Problem:
                 h += self.hfloor[j]
         return h
 
-    def roots(self):
-        """States with only the root placed: (sites (R, C), pen (R,), f (R,)), f < budget."""
+    def roots(self, tree: bool = False):
+        """States with only the root placed: (sites (R, C), pen (R,), f (R,)), f < budget; with
+        ``tree`` also (R,) the subtree bound ``ft`` (:meth:`h_after`), kept where ``ft`` < budget."""
         root = self.cands[0]
         sites = np.full((len(root), self.C), -1, dtype=np.int32)
         sites[:, 0] = root
         f = np.zeros(len(root))
+        ft = np.zeros(len(root))
         for j in range(1, self.C):
             f += self.hmin[j, root] if self.parent[j] == 0 else self.hfloor[j]
-        keep = f < self.budget
-        return sites[keep], np.zeros(int(keep.sum())), f[keep]
+            if self.parent[j] == 0:
+                ft += self.htree[j, root]
+        keep = (ft if tree else f) < self.budget
+        out = sites[keep], np.zeros(int(keep.sum())), f[keep]
+        return (*out, ft[keep]) if tree else out
 
     # -- expansion ----------------------------------------------------------------------------
 
-    def expand(self, sites: np.ndarray, pens: np.ndarray, depth: np.ndarray, bound: float):
+    def expand(self, sites: np.ndarray, pens: np.ndarray, depth: np.ndarray, bound: float,
+               tree: bool = False):
         """Children of states ``sites`` (R, C) with ``depth[r]`` joints placed, f < ``bound``.
 
         Returns (sites (R', C), pen (R',), f (R',), depth (R',)); one kernel call per ``chunk``
         pairs from at most ``state_pad`` states. Candidates whose single-joint lower bound already
-        reaches ``bound`` are not scored."""
-        pj_r, pj_k, pj_m, pj_lb = [], [], [], []
+        reaches ``bound`` are not scored. With ``tree``, children are kept by the subtree bound
+        ``ft`` < ``bound`` instead, and (R',) ``ft`` is returned last."""
+        pj_r, pj_k, pj_m, pj_h, pj_ht = [], [], [], [], []
         for m in np.unique(depth):
             m = int(m)
             rows = np.flatnonzero(depth == m)
@@ -447,20 +482,24 @@ class _Problem:
             q = self.qidx[m][st[:, self.parent[m]]]
             stat = self.stat[m][:, q].T  # (R, K)
             h = self.h_after(m, st)
-            lb = pens[rows][:, None] + stat + h
+            ht = self.h_after(m, st, tree=True) if tree else h
+            lb = pens[rows][:, None] + stat + ht
             r, k = np.nonzero(lb < bound)
             pj_r.append(rows[r])
             pj_k.append(k)
             pj_m.append(np.full(len(r), m))
-            pj_lb.append(h[r, k])
+            pj_h.append(h[r, k])
+            pj_ht.append(ht[r, k])
         r = np.concatenate(pj_r)
         order = np.argsort(r, kind="stable")
         r = r[order]
         k = np.concatenate(pj_k)[order]
         m = np.concatenate(pj_m).astype(np.int32)[order]
-        h = np.concatenate(pj_lb)[order]
+        h = np.concatenate(pj_h)[order]
+        ht = np.concatenate(pj_ht)[order]
         if len(r) == 0:
-            return np.zeros((0, self.C), np.int32), np.zeros(0), np.zeros(0), np.zeros(0, np.int32)
+            empty = np.zeros((0, self.C), np.int32), np.zeros(0), np.zeros(0), np.zeros(0, np.int32)
+            return (*empty, np.zeros(0)) if tree else empty
         cand = np.empty(len(r), np.int32)
         rest = np.empty(len(r))
         gdp = np.empty(len(r))
@@ -502,11 +541,12 @@ class _Problem:
             self.stats["scored"] += e - s
         pen = pens[r] + total
         ok = (total < self.reject) & (pen < self.budget)
-        f = pen + h
-        ok &= f < bound
+        f, ft = pen + h, pen + ht
+        ok &= ft < bound
         child = sites[r[ok]].copy()
         child[np.arange(int(ok.sum())), m[ok]] = cand[ok]
-        return child, pen[ok], f[ok], m[ok] + 1
+        out = child, pen[ok], f[ok], m[ok] + 1
+        return (*out, ft[ok]) if tree else out
 
 
 # ----------------------------------------------------------------------------------------------
@@ -581,14 +621,16 @@ def _astar(
     max_expansions: int | None = None,
     time_limit: float | None = None,
 ) -> _Result:
-    """Best-first branch and bound: states in f order, children kept only if f < the best complete
-    penalty found so far (initially the incumbent's, else the budget).
+    """Best-first branch and bound: states in f order, kept only while their subtree bound ft
+    (>= f, see :meth:`_Problem.h_after`) is below the best complete penalty found so far
+    (initially the incumbent's, else the budget): the old search less the states that could not
+    lead to a better embedding, so it finds every embedding the f-pruned search finds, no later.
 
     Ends with ``optimal = True`` when no state with f below the best is left (the best found is
     the minimum; ``lower_bound`` = its penalty; ``stopped_by = "proved"``), or with ``optimal =
     False`` once ``max_expansions`` states have been expanded (``stopped_by = "expansions"``) or,
     only when ``time_limit`` is a positive number of seconds, that much wall time has passed
-    (``"time"``); ``lower_bound`` is then the smallest f left, a bound below every complete
+    (``"time"``); ``lower_bound`` is then the smallest ft left, a bound below every complete
     embedding not yet found. Without a time limit the clock never decides anything."""
     t0, c0 = time.perf_counter(), time.process_time()
     if time_limit is not None and time_limit <= 0:
@@ -601,10 +643,12 @@ def _astar(
         bound = incumbent.penalty
     heap: list = []
     seq = 0
-    sites, pens, fs = pb.roots()
-    keep = fs < bound
-    for s, g, f in zip(sites[keep], pens[keep].tolist(), fs[keep].tolist()):
-        heap.append((f, seq, g, 1, s))
+    # States are popped in f order (the single-joint bound: the order that finds complete
+    # embeddings early on dev) and kept only while the subtree bound ft >= f is below the bound.
+    sites, pens, fs, fts = pb.roots(tree=True)
+    keep = fts < bound
+    for s, g, f, ft in zip(sites[keep], pens[keep].tolist(), fs[keep].tolist(), fts[keep].tolist()):
+        heap.append((f, seq, g, 1, s, ft))
         seq += 1
     res.reach(np.ones(len(sites), np.int32), pens)
     heapq.heapify(heap)
@@ -618,25 +662,31 @@ def _astar(
             break
         batch = []
         while heap and len(batch) < pop and heap[0][0] < bound:
-            batch.append(heapq.heappop(heap))
+            it = heapq.heappop(heap)
+            if it[5] < bound:  # else nothing below it can beat the best found
+                batch.append(it)
+        if not batch:
+            continue
         res.expanded += len(batch)
         sites = np.stack([it[4] for it in batch])
         pens = np.asarray([it[2] for it in batch])
         depth = np.asarray([it[3] for it in batch], dtype=np.int32)
-        cs, cp, cf, cd = pb.expand(sites, pens, depth, bound)
+        cs, cp, cf, cd, ct = pb.expand(sites, pens, depth, bound, tree=True)
         res.reach(cd, cp)
         done = cd == C
         if done.any():
             b = int(np.argmin(np.where(done, cp, np.inf)))
             if cp[b] < bound:
                 res.sites, res.penalty, bound = cs[b], float(cp[b]), float(cp[b])
-        live = ~done & (cf < bound)
-        for s, g, f, d in zip(cs[live], cp[live].tolist(), cf[live].tolist(), cd[live].tolist()):
-            heapq.heappush(heap, (f, seq, g, d, s))
+        live = ~done & (ct < bound)
+        for s, g, f, d, t in zip(cs[live], cp[live].tolist(), cf[live].tolist(), cd[live].tolist(),
+                                 ct[live].tolist()):
+            heapq.heappush(heap, (f, seq, g, d, s, t))
             seq += 1
     out_of_budget = stopped_by != "proved"
     res.optimal, res.stopped_by = not out_of_budget, stopped_by
-    res.lower_bound = min(heap[0][0], bound) if out_of_budget and heap else bound
+    left = [it[5] for it in heap if it[5] < bound]
+    res.lower_bound = min(min(left), bound) if out_of_budget and left else bound
     res.seconds, res.cpu_seconds = time.perf_counter() - t0, time.process_time() - c0
     return res
 
@@ -717,10 +767,54 @@ def score_embedding(
     return total, basis
 
 
+@dataclass(frozen=True, eq=False)
+class SearchProblem:
+    """A discrete search made ready (:func:`prepare_search`): candidates and the single-joint
+    table scored, so that the search itself can run later (``discrete_embed(..., problem=)``).
+
+    lower_bound : float, no complete embedding has a smaller total (the subtree bound at the
+        root: a lower bound on the exact optimum, hence on any search's result); inf when nothing
+        can fit (then ``error`` is the EmbeddingError the search raises).
+    """
+
+    graph: object
+    reduced: object
+    pb: object
+    lower_bound: float
+    error: EmbeddingError | None
+    table_seconds: float
+    table_stats: dict
+
+
+@float64
+def prepare_search(graph, reduced, weights=None, *, beam_width=None, hints=None,
+                   params: EmbeddingParams | None = None) -> SearchProblem:
+    """Candidates and the single-joint table of :func:`discrete_embed` (same arguments), and a
+    lower bound on its result: screening many frames can skip those whose bound is already above
+    what they would have to beat."""
+    pb = _Problem(graph, reduced, weights, params, hints)
+    p = pb.params
+    width = int(p.beam_width if beam_width is None else beam_width)
+    pb.state_pad = next_pow2(max(pb.state_pad, width, int(p.pop_batch), int(p.exact_seed_beam)), 8)
+    pb.warm()
+    for c, cs in enumerate(pb.cands):
+        if len(cs) == 0:
+            err = EmbeddingError(
+                f"no candidate sphere for joint {pb.name(c)!r}", joint=pb.name(c), best_penalty=0.0
+            )
+            return SearchProblem(graph, reduced, pb, math.inf, err, 0.0, dict(pb.stats))
+    t0 = time.perf_counter()
+    pb.build_table()
+    t_table = time.perf_counter() - t0
+    *_, ft = pb.roots(tree=True)
+    bound = float(ft.min()) if len(ft) else math.inf
+    return SearchProblem(graph, reduced, pb, bound, None, t_table, dict(pb.stats))
+
+
 @float64
 def discrete_embed(
     graph, reduced, weights=None, *, beam_width=None, hints=None, params: EmbeddingParams | None = None,
-    return_final=False, augment=None, fallback=True,
+    return_final=False, augment=None, fallback=True, problem: SearchProblem | None = None,
 ) -> Embedding:  # fmt: skip
     """Embed the reduced skeleton into the sphere graph (Pinocchio's ``discreteEmbed``).
 
@@ -739,6 +833,8 @@ def discrete_embed(
         beams (default); False raises EmbeddingError at once (for screening many frames or
         templates).
     return_final : also return the beam's last layer (for :func:`best_embeddings`).
+    problem : a :func:`prepare_search` of this graph and skeleton (the same weights and hints; its
+        table is reused). ``params`` then sets only the search (budget, seed beam, beam width).
     augment : optional (C, n) per-joint, per-sphere loss; the beam ranks states by penalty minus
         its sum (loss-augmented search). Needs ``beam_width > 0``.
 
@@ -751,24 +847,27 @@ def discrete_embed(
     Raises :class:`rigjax.errors.EmbeddingError` (``joint``, ``best_penalty``) when nothing fits.
     """
     t_start = time.perf_counter()
-    pb = _Problem(graph, reduced, weights, params, hints)
-    p = pb.params
+    if problem is None:
+        problem = prepare_search(graph, reduced, weights, beam_width=beam_width, hints=hints, params=params)
+    elif problem.graph is not graph or problem.reduced is not reduced:
+        raise ValueError("problem was prepared for another graph or skeleton")
+    pb = problem.pb
+    p = pb.params if params is None else params  # the search's own settings (budget, seed beam)
     beam_width = int(p.beam_width if beam_width is None else beam_width)
     if beam_width < 0:
         raise ValueError(f"beam_width must be >= 0, got {beam_width}")
-    pop, seed = int(p.pop_batch), int(p.exact_seed_beam)
+    if problem.error is not None:
+        raise problem.error
+    pop = int(p.pop_batch)
     # Expansions decide; the time limit (0 = none, the default) is only a user's safety net.
     budget = dict(max_expansions=int(p.exact_max_expansions), time_limit=float(p.exact_time_limit) or None)
-    pb.state_pad = next_pow2(max(pb.state_pad, beam_width, pop, seed), 8)
-    pb.warm()
-    for c, cs in enumerate(pb.cands):
-        if len(cs) == 0:
-            raise EmbeddingError(
-                f"no candidate sphere for joint {pb.name(c)!r}", joint=pb.name(c), best_penalty=0.0
-            )
-    t0 = time.perf_counter()
-    pb.build_table()
-    t_table = time.perf_counter() - t0
+    t_table = problem.table_seconds
+    pb.stats = dict(problem.table_stats)
+    seed = int(p.exact_seed_beam)
+    pad = next_pow2(max(pb.state_pad, beam_width, pop, seed), 8)
+    if pad != pb.state_pad:  # a wider search than the problem was prepared for
+        pb.state_pad = pad
+        pb.warm()
     used_fallback: bool | str = False
     if augment is not None:
         augment = np.asarray(augment, dtype=np.float64)

@@ -388,14 +388,26 @@ def test_heuristic_is_admissible(seed):
     feasible = np.all(per < 2, axis=1) & (per.sum(axis=1) < 1)
     roots, _, f_root = pb.roots()
     h_root = dict(zip(roots[:, 0].tolist(), f_root.tolist()))
+    # The exact search's subtree bound: admissible too, and never below the single-joint one.
+    troots, _, tf_root, ft_root = pb.roots(tree=True)
+    ht_root = dict(zip(troots[:, 0].tolist(), ft_root.tolist()))
+    assert all(ht_root[r] >= h_root[r] - 1e-12 for r in ht_root)
+    # tighter somewhere (at the root: the feet's bound follows the hips' site), else nothing new
+    tighter = sum(ht_root[r] > h_root[r] + 1e-9 for r in ht_root)
     checked = 0
     for a, pj in zip(assign[feasible], per[feasible]):
         assert h_root[int(a[0])] <= pj.sum() + 1e-12  # only the root placed
+        assert ht_root[int(a[0])] <= pj.sum() + 1e-12
         for m in range(1, C - 1):  # joints 0..m placed
-            h = pb.h_after(m, a[None, :])[0, list(pb.cands[m]).index(a[m])]
+            k = list(pb.cands[m]).index(a[m])
+            h = pb.h_after(m, a[None, :])[0, k]
+            ht = pb.h_after(m, a[None, :], tree=True)[0, k]
             assert h <= pj[m:].sum() + 1e-12  # joints m+1 .. C-1
+            assert h - 1e-12 <= ht <= pj[m:].sum() + 1e-12
+            tighter += ht > h + 1e-9
             checked += 1
     assert checked > 0 and best is not None
+    assert tighter > 0
 
 
 @pytest.mark.parametrize("name", ["quadruped", "horse", "centaur"])
