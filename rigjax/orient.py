@@ -15,7 +15,7 @@ import numpy as np
 from .errors import EmbeddingError
 from .geometry import axis_vector, map_hints, rotation_about_axis
 from .params import EmbeddingParams, OrientParams, default_options
-from .search import discrete_embed
+from .search import discrete_embed, prepare_search
 
 #: Rotations are about the centre of the normalized unit cube (where the mesh's bbox is centred).
 CENTRE = np.array([0.5, 0.5, 0.5])
@@ -161,7 +161,8 @@ class OrientResult:
     axis_runner_up, axis_runner_up_penalty : the best frame with another up or body axis (neither
         R's yaws nor its partner's): a penalty close to ``penalty`` means the axes are unsure.
     cues : {"chosen": {...}, "runner_up": {...}} raw cue values; votes : {cue: vote}.
-    candidates : [(R, penalty)] every frame tried. seconds : wall time.
+    candidates : [(R, penalty)] every frame screened (a frame whose search's lower bound showed it
+        could change nothing is not). seconds : wall time.
     """
 
     R: np.ndarray
@@ -180,8 +181,11 @@ class OrientResult:
 
 @dataclasses.dataclass(eq=False)
 class _Frame:
-    """One screened frame: R, its penalty (inf when nothing fits), embedding or None, the rotated
-    graph and hints, and the partial penalty where the screening beam died (None if it did not)."""
+    """One frame: R, its penalty (inf when nothing fits, or not screened yet), embedding or None,
+    the rotated graph and hints, the partial penalty where the screening beam died (None if it did
+    not), and the search's lower bound (:func:`rigjax.search.prepare_search`): the beam's penalty
+    and any rescue's are at least ``bound``, so a frame whose bound is above what it must beat is
+    left unscreened (``screened`` False) without changing the outcome."""
 
     R: np.ndarray
     penalty: float
@@ -190,18 +194,48 @@ class _Frame:
     hints: object
     dead: float | None
     rescued: bool = False
+    bound: float = 0.0
+    problem: object = None
+    screened: bool = True
+
+
+def _prepare(graph, reduced, weights, R, hints, params: OrientParams, embed_params) -> _Frame:
+    """Frame ``R`` made ready for its screening search (table scored, bound known), not searched."""
+    g = rotated_graph(graph, R)
+    h = map_hints(hints, lambda p: rotate_points(p, R))
+    pb = prepare_search(g, reduced, weights, beam_width=params.beam_width, hints=h, params=embed_params)
+    return _Frame(R, np.inf, None, g, h, None, bound=pb.lower_bound, problem=pb, screened=False)
+
+
+def _run_screen(f: _Frame, reduced, weights, params: OrientParams, embed_params) -> _Frame:
+    """The screening beam search of a prepared frame (no exact fallback), in place."""
+    if not f.screened:
+        f.screened = True
+        try:
+            emb = discrete_embed(f.graph, reduced, weights, beam_width=params.beam_width, hints=f.hints,
+                                 params=embed_params, fallback=False, problem=f.problem)
+            f.penalty, f.embedding = float(emb.penalty), emb
+        except EmbeddingError as e:
+            f.dead = float(e.best_penalty or 0.0)
+        f.problem = None
+    return f
 
 
 def _screen(graph, reduced, weights, R, hints, params: OrientParams, embed_params) -> _Frame:
     """The screening beam search in frame ``R`` (no exact fallback)."""
-    g = rotated_graph(graph, R)
-    h = map_hints(hints, lambda p: rotate_points(p, R))
-    try:
-        emb = discrete_embed(g, reduced, weights, beam_width=params.beam_width, hints=h, params=embed_params,
-                             fallback=False)
-        return _Frame(R, float(emb.penalty), emb, g, h, None)
-    except EmbeddingError as e:
-        return _Frame(R, np.inf, None, g, h, float(e.best_penalty or 0.0))
+    return _run_screen(_prepare(graph, reduced, weights, R, hints, params, embed_params), reduced, weights,
+                       params, embed_params)
+
+
+def _screen_until(frames, reduced, weights, params: OrientParams, embed_params, needed) -> None:
+    """Screen ``frames`` in order of their bounds while a bound is below ``needed(frames)`` (the
+    penalty a frame must beat to matter, from the frames screened so far)."""
+    for f in sorted(frames, key=lambda f: f.bound):
+        if f.screened:
+            continue
+        if not f.bound < needed(frames):
+            break
+        _run_screen(f, reduced, weights, params, embed_params)
 
 
 def _rescue(f: _Frame, reduced, weights, params: OrientParams, embed_params) -> None:
@@ -298,13 +332,26 @@ def orient(graph, reduced, vertices, weights=None, *, hints=None, params: Orient
     cache: dict = {}
     budget = [int(params.rescue_frames)]
 
-    def run(R) -> _Frame:
+    def get(R) -> _Frame:  # prepared (bound known), screened only on demand
         key = np.round(R, 9).tobytes()
         if key not in cache:
-            cache[key] = _screen(graph, reduced, weights, R, hints, params, embed_params)
+            cache[key] = _prepare(graph, reduced, weights, R, hints, params, embed_params)
         return cache[key]
 
-    frames = [run(Q) for Q in axis_rotations()]
+    def run(R) -> _Frame:
+        return _run_screen(get(R), reduced, weights, params, embed_params)
+
+    def needed(fs) -> float:
+        """The best frame and the best one with other axes (not its 180-degree partner) must be
+        exact: a frame whose bound is not below the latter's penalty cannot change either."""
+        done = sorted((f for f in fs if f.screened and np.isfinite(f.penalty)), key=lambda f: f.penalty)
+        if not done:
+            return np.inf
+        P = yaw(180.0) @ done[0].R
+        return next((f.penalty for f in done[1:] if angle_between(f.R, P) > 1e-6), np.inf)
+
+    frames = [get(Q) for Q in axis_rotations()]
+    _screen_until(frames, reduced, weights, params, embed_params, needed)
     _rescue_dead(frames, reduced, weights, params, embed_params, budget)
     best = min(frames, key=lambda f: f.penalty)
     if not np.isfinite(best.penalty):
@@ -314,7 +361,13 @@ def orient(graph, reduced, vertices, weights=None, *, hints=None, params: Orient
     # The yaw is chosen for the pair (frame, its 180-degree partner) together, so that the cues
     # compare two exactly opposite frames. A yawed pair must win by the margin (on upright dev
     # characters small yaws often score a little lower without fitting better).
-    pairs = [(run(yaw(a) @ Q0), run(yaw(180.0 + a) @ Q0)) for a in (0.0, *params.yaw_degrees)]
+    pairs = [(get(yaw(a) @ Q0), get(yaw(180.0 + a) @ Q0)) for a in (0.0, *params.yaw_degrees)]
+    for f in pairs[0]:
+        run(f.R)
+    # A yawed frame whose bound is not below this cannot give a pair that wins by the margin.
+    limit = (1.0 - params.yaw_margin) * min(f.penalty for f in pairs[0])
+    _screen_until([f for p in pairs[1:] for f in p], reduced, weights, params, embed_params,
+                  lambda fs: limit)
     _rescue_dead([f for p in pairs for f in p], reduced, weights, params, embed_params, budget,
                  below=best.penalty)
     pair_pen = [min(a.penalty, b.penalty) for a, b in pairs]
@@ -323,6 +376,7 @@ def orient(graph, reduced, vertices, weights=None, *, hints=None, params: Orient
         k = 0
     sides = list(pairs[k])
     for f in sides:  # both sides are needed for the front/back cues
+        run(f.R)
         if f.embedding is None and not f.rescued:
             _rescue(f, reduced, weights, params, embed_params)
     angles = (0.0, 180.0, *params.yaw_degrees, *(180.0 + a for a in params.yaw_degrees))
@@ -347,7 +401,8 @@ def orient(graph, reduced, vertices, weights=None, *, hints=None, params: Orient
         axis_runner_up=None if other is None else other.R,
         axis_runner_up_penalty=np.inf if other is None else float(other.penalty),
         cues={"chosen": cues[0], "runner_up": cues[1]}, votes=votes,
-        candidates=[(f.R, float(f.penalty)) for f in cache.values()], seconds=time.perf_counter() - t0,
+        candidates=[(f.R, float(f.penalty)) for f in cache.values() if f.screened],
+        seconds=time.perf_counter() - t0,
     )
 
 
@@ -402,7 +457,8 @@ def frame_check(graph, reduced, vertices, weights=None, *, embedding=None, hints
     front_score : cue votes of this frame over its 180-degree yaw partner (> 0: this frame).
     axis_gap : best penalty among the other axis frames minus this frame's penalty.
     ``embedding`` : this frame's discrete embedding if already computed (saves one search).
-    Costs 24 + 1 discrete searches (no exact fallback)."""
+    Costs up to 24 + 1 discrete searches (no exact fallback); another frame whose search's lower
+    bound is above the best other frame found is not searched."""
     params = default_options().orient if params is None else params
 
     V = np.asarray(vertices, dtype=np.float64)
@@ -412,6 +468,9 @@ def frame_check(graph, reduced, vertices, weights=None, *, embedding=None, hints
 
     def run(R) -> _Frame:
         return _screen(graph, reduced, weights, R, hints, params, embed_params)
+
+    def least(fs) -> float:  # only the best of the other frames must be exact
+        return min([f.penalty for f in fs if f.screened], default=np.inf)
 
     if embedding is None:
         here = run(np.eye(3))
@@ -428,7 +487,9 @@ def frame_check(graph, reduced, vertices, weights=None, *, embedding=None, hints
     cb = {} if flip.embedding is None else frame_cues(
         names, flip.embedding.joints, rotate_points(V, F), flip.graph.centres, flip.graph.radii)
     votes = front_votes(ca, pen, cb, flip.penalty, cue_set(names, params))
-    others = [run(Q) for Q in axis_rotations()[1:] if angle_between(Q, F) > 1e-6]
+    others = [_prepare(graph, reduced, weights, Q, hints, params, embed_params)
+              for Q in axis_rotations()[1:] if angle_between(Q, F) > 1e-6]
+    _screen_until(others, reduced, weights, params, embed_params, least)
     # Only frames that might beat this one are worth rescuing.
     _rescue_dead(others, reduced, weights, params, embed_params, budget, below=pen)
     ob = min(others, key=lambda f: f.penalty)

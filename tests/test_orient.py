@@ -123,3 +123,51 @@ def test_a_dead_screening_beam_is_rescued(monkeypatch):
     best = discrete_embed(graph, red)
     assert best.report["optimal"] is True
     assert got.penalty == pytest.approx(best.penalty, rel=1e-9)
+
+
+def _screen_every_frame(frames, reduced, weights, params, embed_params, needed):
+    from rigjax import orient as O
+
+    for f in frames:  # no bound consulted: the search of every frame, as before the pruning
+        O._run_screen(f, reduced, weights, params, embed_params)
+
+
+@pytest.mark.parametrize("k, deg", [(0, 0.0), (13, -20.0)])
+def test_frames_left_unscreened_by_their_bound_change_nothing(biped, monkeypatch, k, deg):
+    """orient and frame_check skip frames whose search's lower bound cannot beat the frames they
+    would have to: the outcome equals screening all of them, and frames were in fact skipped."""
+    from rigjax import orient as O
+
+    m, d = biped
+    Rin = yaw(deg) @ axis_rotations()[k]
+    g, V = rotated_graph(d.graph, Rin.T), rotate_points(m.vertices, Rin.T)
+    red = reduce_skeleton(load_skeleton("human"))
+    pruned, check = orient(g, red, V), O.frame_check(g, red, V)
+    with monkeypatch.context() as mp:
+        mp.setattr(O, "_screen_until", _screen_every_frame)
+        full, check_full = orient(g, red, V), O.frame_check(g, red, V)
+    assert len(pruned.candidates) < len(full.candidates)  # frames were skipped
+    assert np.allclose(pruned.R, full.R) and np.allclose(pruned.runner_up, full.runner_up)
+    for a in ("penalty", "runner_up_penalty", "front_score", "axis_runner_up_penalty"):
+        assert getattr(pruned, a) == getattr(full, a), a
+    np.testing.assert_array_equal(pruned.embedding.sites, full.embedding.sites)
+    for a in ("front_score", "axis_gap", "flip_penalty", "best_other_penalty"):
+        assert check[a] == check_full[a], a
+    # the frames that were screened scored what they score when every frame is
+    screened = {np.round(R, 9).tobytes(): p for R, p in full.candidates}
+    for R, p in pruned.candidates:
+        assert screened[np.round(R, 9).tobytes()] == p
+
+
+def test_the_search_bound_is_below_every_frames_penalty(biped):
+    m, d = biped
+    red = reduce_skeleton(load_skeleton("human"))
+    for R in axis_rotations()[:6]:
+        g = rotated_graph(d.graph, R)
+        pb = search.prepare_search(g, red, beam_width=16)
+        try:
+            beam = discrete_embed(g, red, beam_width=16, fallback=False, problem=pb).penalty
+        except EmbeddingError:
+            beam = np.inf
+        exact = discrete_embed(g, red, beam_width=0).penalty if np.isfinite(beam) else np.inf
+        assert pb.lower_bound <= exact + 1e-12 <= beam + 2e-12
