@@ -193,7 +193,7 @@ class _Frame:
     graph: object
     hints: object
     dead: float | None
-    rescued: bool = False
+    rescued: bool | str = False  # True, or "below" (only a penalty below a bound was looked for)
     bound: float = 0.0
     problem: object = None
     screened: bool = True
@@ -217,7 +217,8 @@ def _run_screen(f: _Frame, reduced, weights, params: OrientParams, embed_params)
             f.penalty, f.embedding = float(emb.penalty), emb
         except EmbeddingError as e:
             f.dead = float(e.best_penalty or 0.0)
-        f.problem = None
+        if f.dead is None:  # a dead frame keeps its table for a rescue
+            f.problem = None
     return f
 
 
@@ -238,37 +239,50 @@ def _screen_until(frames, reduced, weights, params: OrientParams, embed_params, 
         _run_screen(f, reduced, weights, params, embed_params)
 
 
-def _rescue(f: _Frame, reduced, weights, params: OrientParams, embed_params) -> None:
+def _rescue(f: _Frame, reduced, weights, params: OrientParams, embed_params, wanted=None) -> None:
     """Search a frame whose screening beam died again: the exact search in a small budget of
     ``rescue_max_expansions`` expanded states (no clock: the same frames at any load, unless the
     user sets ``[embedding] exact_time_limit``), then a wider beam (dev: each finds embeddings the
-    other misses on some many-part characters)."""
-    f.rescued = True
+    other misses on some many-part characters). ``wanted``: only a penalty below it matters to
+    the caller, so the exact search looks only below it and nothing else is kept (``rescued`` is
+    then "below": a frame that must have an embedding, a side of the chosen pair, is rescued again
+    in full)."""
+    f.rescued = True if wanted is None or not np.isfinite(wanted) else "below"
     ep = default_options().embedding if embed_params is None else embed_params
     ep = dataclasses.replace(ep, exact_max_expansions=int(params.rescue_max_expansions))
     for width in (0, int(params.rescue_beam_width)):  # the exact search, then a wider beam
         try:
             emb = discrete_embed(f.graph, reduced, weights, beam_width=width, hints=f.hints, params=ep,
-                                 fallback=False)
+                                 fallback=False, problem=f.problem, wanted=wanted if width == 0 else None)
         except EmbeddingError:
             continue
+        if f.rescued == "below" and not emb.penalty < wanted:
+            break  # nothing the caller needs; a full rescue (if one is needed later) finds its own
         f.penalty, f.embedding = float(emb.penalty), emb
+        f.problem = None
         return
+    if f.rescued is True:
+        f.problem = None
 
 
 def _rescue_dead(frames, reduced, weights, params: OrientParams, embed_params, budget: list[int],
-                 below: float = np.inf) -> None:
+                 below: float = np.inf, needed=None) -> None:
     """Rescue (:func:`_rescue`) dead frames, lowest dead-end partial first, while the partial is
     below the best complete penalty (of ``frames`` and ``below``) and ``rescue_max_partial``;
-    ``budget`` is a one-element counter of the rescues left."""
+    ``budget`` is a one-element counter of the rescues left. A frame whose bound is not below
+    ``needed(frames)`` (as in :func:`_screen_until`) is passed over: its rescue could change
+    nothing, so it spends no budget."""
     best = min([below, *(f.penalty for f in frames)])
     dead = sorted((f for f in frames if f.embedding is None and f.dead is not None and not f.rescued),
                   key=lambda f: f.dead)
     for f in dead:
         if budget[0] <= 0 or f.dead >= min(best, params.rescue_max_partial):
             break
+        want = None if needed is None else needed(frames)
+        if want is not None and not f.bound < want:
+            continue
         budget[0] -= 1
-        _rescue(f, reduced, weights, params, embed_params)
+        _rescue(f, reduced, weights, params, embed_params, wanted=want)
         best = min(best, f.penalty)
 
 
@@ -352,7 +366,7 @@ def orient(graph, reduced, vertices, weights=None, *, hints=None, params: Orient
 
     frames = [get(Q) for Q in axis_rotations()]
     _screen_until(frames, reduced, weights, params, embed_params, needed)
-    _rescue_dead(frames, reduced, weights, params, embed_params, budget)
+    _rescue_dead(frames, reduced, weights, params, embed_params, budget, needed=needed)
     best = min(frames, key=lambda f: f.penalty)
     if not np.isfinite(best.penalty):
         raise EmbeddingError(f"no frame fits the skeleton {reduced.full.name!r} (24 axis frames tried)",
@@ -369,7 +383,7 @@ def orient(graph, reduced, vertices, weights=None, *, hints=None, params: Orient
     _screen_until([f for p in pairs[1:] for f in p], reduced, weights, params, embed_params,
                   lambda fs: limit)
     _rescue_dead([f for p in pairs for f in p], reduced, weights, params, embed_params, budget,
-                 below=best.penalty)
+                 below=best.penalty, needed=lambda fs: limit)
     pair_pen = [min(a.penalty, b.penalty) for a, b in pairs]
     k = int(np.argmin(pair_pen))
     if k and not pair_pen[k] < (1.0 - params.yaw_margin) * pair_pen[0]:
@@ -377,7 +391,7 @@ def orient(graph, reduced, vertices, weights=None, *, hints=None, params: Orient
     sides = list(pairs[k])
     for f in sides:  # both sides are needed for the front/back cues
         run(f.R)
-        if f.embedding is None and not f.rescued:
+        if f.embedding is None and f.rescued is not True:
             _rescue(f, reduced, weights, params, embed_params)
     angles = (0.0, 180.0, *params.yaw_degrees, *(180.0 + a for a in params.yaw_degrees))
     family = [yaw(a) @ Q0 for a in angles]
@@ -481,7 +495,7 @@ def frame_check(graph, reduced, vertices, weights=None, *, embedding=None, hints
     pen = np.inf if embedding is None else float(embedding.penalty)
     F = yaw(180.0)
     flip = run(F)
-    if flip.embedding is None and not flip.rescued:
+    if flip.embedding is None and flip.rescued is not True:
         _rescue(flip, reduced, weights, params, embed_params)
     ca = {} if embedding is None else frame_cues(names, embedding.joints, V, g.centres, g.radii)
     cb = {} if flip.embedding is None else frame_cues(
@@ -491,7 +505,7 @@ def frame_check(graph, reduced, vertices, weights=None, *, embedding=None, hints
               for Q in axis_rotations()[1:] if angle_between(Q, F) > 1e-6]
     _screen_until(others, reduced, weights, params, embed_params, least)
     # Only frames that might beat this one are worth rescuing.
-    _rescue_dead(others, reduced, weights, params, embed_params, budget, below=pen)
+    _rescue_dead(others, reduced, weights, params, embed_params, budget, below=pen, needed=least)
     ob = min(others, key=lambda f: f.penalty)
     return {"front_score": float(sum(votes.values())), "votes": votes, "axis_gap": float(ob.penalty - pen),
             "flip_penalty": float(flip.penalty), "best_other_R": ob.R,

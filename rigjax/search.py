@@ -620,6 +620,7 @@ def _astar(
     incumbent: _Result | None = None,
     max_expansions: int | None = None,
     time_limit: float | None = None,
+    wanted: float | None = None,
 ) -> _Result:
     """Best-first branch and bound: states in f order, kept only while their subtree bound ft
     (>= f, see :meth:`_Problem.h_after`) is below the best complete penalty found so far
@@ -631,14 +632,15 @@ def _astar(
     False`` once ``max_expansions`` states have been expanded (``stopped_by = "expansions"``) or,
     only when ``time_limit`` is a positive number of seconds, that much wall time has passed
     (``"time"``); ``lower_bound`` is then the smallest ft left, a bound below every complete
-    embedding not yet found. Without a time limit the clock never decides anything."""
+    embedding not yet found. Without a time limit the clock never decides anything. ``wanted``:
+    only embeddings below this total are searched for (as if one of that penalty were known)."""
     t0, c0 = time.perf_counter(), time.process_time()
     if time_limit is not None and time_limit <= 0:
         time_limit = None
     C = pb.C
     res = _Result()
-    bound = pb.budget
-    if incumbent is not None and incumbent.sites is not None:
+    bound = pb.budget if wanted is None else min(pb.budget, float(wanted))
+    if incumbent is not None and incumbent.sites is not None and incumbent.penalty < bound:
         res.sites, res.penalty = incumbent.sites, incumbent.penalty
         bound = incumbent.penalty
     heap: list = []
@@ -815,6 +817,7 @@ def prepare_search(graph, reduced, weights=None, *, beam_width=None, hints=None,
 def discrete_embed(
     graph, reduced, weights=None, *, beam_width=None, hints=None, params: EmbeddingParams | None = None,
     return_final=False, augment=None, fallback=True, problem: SearchProblem | None = None,
+    wanted: float | None = None,
 ) -> Embedding:  # fmt: skip
     """Embed the reduced skeleton into the sphere graph (Pinocchio's ``discreteEmbed``).
 
@@ -833,6 +836,8 @@ def discrete_embed(
         beams (default); False raises EmbeddingError at once (for screening many frames or
         templates).
     return_final : also return the beam's last layer (for :func:`best_embeddings`).
+    wanted : the exact search (``beam_width = 0``) looks only for a total below this (a caller that
+        has one already): EmbeddingError when there is none (``report``-less: proved or budget).
     problem : a :func:`prepare_search` of this graph and skeleton (the same weights and hints; its
         table is reused). ``params`` then sets only the search (budget, seed beam, beam width).
     augment : optional (C, n) per-joint, per-sphere loss; the beam ranks states by penalty minus
@@ -890,7 +895,7 @@ def discrete_embed(
         first = _beam(pb, seed) if seed > 0 else None
         if first is not None and first.sites is not None:
             seed_penalty = float(first.penalty)
-        exact = res = _astar(pb, pop, first, **budget)
+        exact = res = _astar(pb, pop, first, wanted=wanted, **budget)
         exact_expanded = exact.expanded
         if first is not None:
             res.expanded += first.expanded

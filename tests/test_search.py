@@ -538,3 +538,19 @@ def test_loss_augmented_beam_steers_to_the_augmented_embedding():
     assert steered[0][1] == pytest.approx(plain[-1][1])  # the real penalty is reported
     with pytest.raises(ValueError, match="beam_width > 0"):
         search.discrete_embed(g, red, beam_width=0, augment=aug)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_wanted_searches_only_below_it(seed):
+    """``wanted``: the exact search looks only for totals below it; none below the optimum."""
+    g, red = small_problem(seed)
+    best, *_ = exhaustive(g, red, search.candidate_sites(g, red, PARAMS_SMALL))
+    free = dataclasses.replace(PARAMS_SMALL, exact_seed_beam=0)  # no seed beam: the bound alone
+    e = search.discrete_embed(g, red, beam_width=0, params=free, wanted=best * 1.001 + 1e-9)
+    assert e.penalty == pytest.approx(best, rel=1e-12) and e.report["optimal"] is True
+    with pytest.raises(EmbeddingError):
+        search.discrete_embed(g, red, beam_width=0, params=free, wanted=best * 0.999, fallback=False)
+    pb = search.prepare_search(g, red, beam_width=0, params=free)
+    assert pb.lower_bound <= best + 1e-12
+    again = search.discrete_embed(g, red, beam_width=0, params=free, problem=pb)  # the table reused
+    np.testing.assert_array_equal(again.sites, e.sites)
