@@ -27,9 +27,10 @@ The exact search prunes with a tighter bound that is admissible by the same argu
 joint whose parent is placed carries its whole unplaced subtree, ``htree[j, b] = min_k (stat[j, k,
 b] + sum_{c child of j} htree[c, k])`` (a min-sum over the tree from the leaves up: the least
 single-joint total of the subtree with j's parent at b). It still pops states in the order of the
-simpler f (which finds complete embeddings early), so it expands a subset of the states the
-f-pruned search expands and proves the same optimum sooner: with the seed beam's embedding as the
-bound, 12 of the 30 dev meshes below are proved with no expansion at all.
+simpler f (which finds complete embeddings early), skipping the states the subtree bound rules out,
+and proves the same optimum sooner: with the seed beam's embedding as the bound, 12 of the 30 dev
+meshes below are proved with no expansion at all (the hard proofs, driven by the pairwise terms,
+are about as long as before).
 
 Exact (``beam_width = 0``, the default): best-first branch and bound with a budget. A layered beam
 of width ``exact_seed_beam`` gives a first complete embedding and bound U; then states are popped
@@ -625,7 +626,8 @@ def _astar(
     """Best-first branch and bound: states in f order, kept only while their subtree bound ft
     (>= f, see :meth:`_Problem.h_after`) is below the best complete penalty found so far
     (initially the incumbent's, else the budget): the old search less the states that could not
-    lead to a better embedding, so it finds every embedding the f-pruned search finds, no later.
+    lead to a better embedding (the ``pop`` states of a batch are the next ones kept, so later
+    batches may group states differently).
 
     Ends with ``optimal = True`` when no state with f below the best is left (the best found is
     the minimum; ``lower_bound`` = its penalty; ``stopped_by = "proved"``), or with ``optimal =
