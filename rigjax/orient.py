@@ -163,6 +163,9 @@ class OrientResult:
     cues : {"chosen": {...}, "runner_up": {...}} raw cue values; votes : {cue: vote}.
     candidates : [(R, penalty)] every frame screened (a frame whose search's lower bound showed it
         could change nothing is not). seconds : wall time.
+    beat : the ``beat`` the search was given: frames whose penalty could not be below it were not
+        searched, so ``penalty`` (when at least ``beat``) and ``axis_runner_up_penalty`` (when above
+        it) are only some frame's, not the least (inf: every frame was searched).
     """
 
     R: np.ndarray
@@ -177,6 +180,7 @@ class OrientResult:
     votes: dict
     candidates: list
     seconds: float
+    beat: float = np.inf
 
 
 @dataclasses.dataclass(eq=False)
@@ -322,7 +326,7 @@ def front_votes(cues_a, pen_a, cues_b, pen_b, cueset) -> dict[str, float]:
 
 
 def orient(graph, reduced, vertices, weights=None, *, hints=None, params: OrientParams | None = None,
-           embed_params: EmbeddingParams | None = None) -> OrientResult:
+           embed_params: EmbeddingParams | None = None, beat: float = np.inf) -> OrientResult:
     """Try the 24 axis-aligned frames (and yaws about the best up axis), pick the frame.
 
     Parameters
@@ -334,6 +338,10 @@ def orient(graph, reduced, vertices, weights=None, *, hints=None, params: Orient
     weights : (9,) discrete weights (default the search's).
     hints : optional hints in the same normalized frame as ``graph`` (rotated with each frame).
     embed_params : ``[embedding]`` overrides for discrete_embed.
+    beat : only penalties below this matter to the caller (e.g. another template's score plus the
+        margins that template choice and the verdict look at): a frame whose search's lower bound
+        is not below it is not searched, and rescues look only below it. The result is then exact
+        below ``beat`` (``OrientResult.beat``); default inf: every frame that can matter is searched.
 
     Up and body axes come from the discrete penalty (lowest of the 24 frames); front versus back
     (the frame versus its 180-degree yaw partner) from the cue votes (:func:`front_votes`).
@@ -360,17 +368,19 @@ def orient(graph, reduced, vertices, weights=None, *, hints=None, params: Orient
         exact: a frame whose bound is not below the latter's penalty cannot change either."""
         done = sorted((f for f in fs if f.screened and np.isfinite(f.penalty)), key=lambda f: f.penalty)
         if not done:
-            return np.inf
+            return beat
         P = yaw(180.0) @ done[0].R
-        return next((f.penalty for f in done[1:] if angle_between(f.R, P) > 1e-6), np.inf)
+        return min(beat, next((f.penalty for f in done[1:] if angle_between(f.R, P) > 1e-6), np.inf))
 
     frames = [get(Q) for Q in axis_rotations()]
     _screen_until(frames, reduced, weights, params, embed_params, needed)
     _rescue_dead(frames, reduced, weights, params, embed_params, budget, needed=needed)
     best = min(frames, key=lambda f: f.penalty)
     if not np.isfinite(best.penalty):
-        raise EmbeddingError(f"no frame fits the skeleton {reduced.full.name!r} (24 axis frames tried)",
-                             joint=names[0], best_penalty=0.0)
+        below = "" if not np.isfinite(beat) else f" with a penalty below {beat:.4g}"
+        raise EmbeddingError(
+            f"no frame fits the skeleton {reduced.full.name!r}{below} (24 axis frames tried)",
+            joint=names[0], best_penalty=0.0 if not np.isfinite(beat) else float(beat))
     Q0 = best.R
     # The yaw is chosen for the pair (frame, its 180-degree partner) together, so that the cues
     # compare two exactly opposite frames. A yawed pair must win by the margin (on upright dev
@@ -379,7 +389,7 @@ def orient(graph, reduced, vertices, weights=None, *, hints=None, params: Orient
     for f in pairs[0]:
         run(f.R)
     # A yawed frame whose bound is not below this cannot give a pair that wins by the margin.
-    limit = (1.0 - params.yaw_margin) * min(f.penalty for f in pairs[0])
+    limit = min(beat, (1.0 - params.yaw_margin) * min(f.penalty for f in pairs[0]))
     _screen_until([f for p in pairs[1:] for f in p], reduced, weights, params, embed_params,
                   lambda fs: limit)
     _rescue_dead([f for p in pairs for f in p], reduced, weights, params, embed_params, budget,
@@ -416,7 +426,7 @@ def orient(graph, reduced, vertices, weights=None, *, hints=None, params: Orient
         axis_runner_up_penalty=np.inf if other is None else float(other.penalty),
         cues={"chosen": cues[0], "runner_up": cues[1]}, votes=votes,
         candidates=[(f.R, float(f.penalty)) for f in cache.values() if f.screened],
-        seconds=time.perf_counter() - t0,
+        seconds=time.perf_counter() - t0, beat=float(beat),
     )
 
 

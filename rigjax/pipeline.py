@@ -36,7 +36,7 @@ from .search import discrete_embed
 from .skeleton import Skeleton, load_skeleton, reduce_skeleton
 from .skin import bone_heat
 from .spheres import discretize
-from .template_select import rank_templates
+from .template_select import rank_templates, relevant_below
 from .verdict import rig_signals, verdict
 
 
@@ -520,6 +520,7 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
     )
     weights = np.asarray(opts.weights.discrete)
     found: dict[str, Any] = {}
+    searched_below: dict[str, float] = {}
     names = {t.name for t in templates}
     variants = {k: v for k, v in opts.template.variants.items()
                 if auto_template and v in names and k in names}
@@ -529,11 +530,14 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
             if not np.isfinite(ranked[0]["penalty"]) or ranked[0]["template"] != variants[t.name]:
                 continue
         red = reduce_skeleton(t)
+        # Frames of a later template that cannot come near the best so far change no choice and no
+        # verdict: they are not searched (the template's ranking row then says "searched_below").
+        beat = relevant_below(_penalties(found).values(), opts.template, opts.verdict)
         try:
             if R_user is None:
                 found[t.name] = stages.run(
                     "orient", orient, disc.graph, red, base.vertices, weights, hints=hints_n,
-                    params=opts.orient, embed_params=opts.embedding,
+                    params=opts.orient, embed_params=opts.embedding, beat=beat,
                 )
             else:
                 found[t.name] = stages.run(
@@ -542,6 +546,8 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
                 )
         except EmbeddingError:
             found[t.name] = None
+        if np.isfinite(beat) and R_user is None:
+            searched_below[t.name] = float(beat)
     pens = _penalties(found)
     if not any(np.isfinite(list(pens.values()))):
         # The screening beam found nothing anywhere: the frame as given, with the full search (its
@@ -571,6 +577,9 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
     ranking = rank_templates(pens, opts.template, _spans(found, base.vertices))
     skel = next(t for t in templates if t.name == ranking[0]["template"])
     if auto_template:
+        for r in ranking:
+            if r["template"] in searched_below:
+                r["searched_below"] = searched_below[r["template"]]
         report["templates"] = ranking
         other = [r for r in ranking if _family(r["template"]) != _family(skel.name)]
         if other:

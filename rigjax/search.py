@@ -377,14 +377,14 @@ class _Problem:
         gdp = np.empty(len(jj))
         chunk = self.chunk
         pending = []
+        # Padded once (a padded pair is joint 1 at sphere -1: scored and dropped), sliced per call.
+        padded = [np.full(len(jj) + chunk, v, np.int32) for v in (1, 0, -1)]
+        for a, x in zip(padded, (jj, bb, cc)):
+            a[: len(x)] = x
         for s in range(0, len(jj), chunk):  # dispatch every chunk, then collect
             e = min(s + chunk, len(jj))
             size = self.size(e - s)
-            args = [
-                np.pad(x[s:e], (0, size - (e - s)), constant_values=v)
-                for x, v in ((jj, 1), (bb, 0), (cc, -1))
-            ]
-            pending.append((s, e, self._launch(P.static_table, *args)))
+            pending.append((s, e, self._launch(P.static_table, *(a[s : s + size] for a in padded))))
             self.stats["scored"] += e - s
         for s, e, out in pending:
             r, g, _ = self._fetch(out)

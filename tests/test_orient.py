@@ -171,3 +171,31 @@ def test_the_search_bound_is_below_every_frames_penalty(biped):
             beam = np.inf
         exact = discrete_embed(g, red, beam_width=0).penalty if np.isfinite(beam) else np.inf
         assert pb.lower_bound <= exact + 1e-12 <= beam + 2e-12
+
+
+def test_a_beat_prunes_frames_and_keeps_everything_below_it(biped):
+    """orient(beat=b) searches only for penalties below b: a template that fits well is found
+    exactly as without it; one that cannot get below b is pruned (fewer frames, an error or a
+    penalty of at least b), never reported below b unless it is."""
+    m, d = biped
+    human = reduce_skeleton(load_skeleton("human"))
+    quad = reduce_skeleton(load_skeleton("quadruped"))
+    full = orient(d.graph, human, m.vertices)
+    beat = full.penalty + 0.12
+    kept = orient(d.graph, human, m.vertices, beat=beat)
+    assert np.allclose(kept.R, full.R) and kept.penalty == full.penalty and kept.beat == beat
+    assert kept.front_score == full.front_score
+    np.testing.assert_array_equal(kept.embedding.sites, full.embedding.sites)
+    if full.axis_runner_up_penalty < beat:
+        assert kept.axis_runner_up_penalty == full.axis_runner_up_penalty
+    else:
+        assert kept.axis_runner_up_penalty >= beat
+    q_full = orient(d.graph, quad, m.vertices)
+    assert q_full.penalty >= beat  # a quadruped fits a biped much worse: the case being pruned
+    try:
+        q = orient(d.graph, quad, m.vertices, beat=beat)
+    except EmbeddingError as e:
+        assert "below" in str(e)
+    else:
+        assert q.penalty >= beat
+        assert len(q.candidates) < len(q_full.candidates)

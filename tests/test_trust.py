@@ -115,3 +115,36 @@ def test_auto_template_keeps_only_templates_with_the_hinted_joints(quadruped):
     r = rig((quadruped.vertices, quadruped.faces), hints={"tail": J["tail"]})
     assert {t["template"] for t in r.report["templates"]} <= {"quadruped", "horse", "centaur"}
     assert r.report["skeleton"] in ("quadruped", "horse")
+
+
+def test_auto_template_prunes_the_losers_frames_without_changing_the_choice(biped, monkeypatch):
+    """A later template's frames that cannot come near the best so far are not searched: the
+    frame, template, penalty and verdict inputs are those of the full search."""
+    from rigjax import pipeline
+    from rigjax.params import default_options
+    from rigjax.skeleton import load_skeleton
+
+    opts = default_options()
+    m = pipeline.as_mesh((biped.vertices @ axis_rotations()[5].T, biped.faces), opts.normalize)
+    templates = [load_skeleton(t) for t in opts.template.candidates]
+
+    def choose():
+        report: dict = {}
+        skel, R, _, _, choice = pipeline._choose_frame_and_template(
+            m, templates, True, None, opts, None, pipeline._Stages(False), report)
+        return skel.name, R, choice, report
+
+    pruned = choose()
+    with monkeypatch.context() as mp:
+        mp.setattr(pipeline, "relevant_below", lambda *a, **k: np.inf)
+        full = choose()
+    assert pruned[0] == full[0] == "human"
+    np.testing.assert_array_equal(pruned[1], full[1])
+    assert pruned[2]["front_score"] == full[2]["front_score"]
+    assert pruned[2]["axis_gap"] == full[2]["axis_gap"]
+    rows = {r["template"]: r for r in pruned[3]["templates"]}
+    rows_full = {r["template"]: r for r in full[3]["templates"]}
+    assert rows["human"]["penalty"] == rows_full["human"]["penalty"] and "searched_below" not in rows["human"]
+    q = rows["quadruped"]
+    assert q["searched_below"] > rows["human"]["penalty"] and "searched_below" not in rows_full["quadruped"]
+    assert q["penalty"] >= q["searched_below"] and rows_full["quadruped"]["penalty"] >= q["searched_below"]
