@@ -705,6 +705,8 @@ def main() -> int:
     ap.add_argument("--per-family", type=int, default=0,
                     help="at most this many characters per family, evenly spread over the sorted list "
                     "(0: all; chosen before any result is seen)")
+    ap.add_argument("--only", nargs="*", help="only these characters (names as printed; debugging a change)")
+    ap.add_argument("--no-blobs", action="store_true", help="skip table A")
     args = ap.parse_args()
     if not CORPUS.is_dir():
         print("needs ../shared/corpus", file=sys.stderr)
@@ -724,6 +726,10 @@ def main() -> int:
             n = min(args.per_family, len(group))
             picked += [group[int(i * len(group) / n)] for i in range(n)]
         chars = picked
+    if args.only:
+        chars = [c for c in chars if c.name in set(args.only)]
+    if args.no_blobs:
+        bl = []
     t0 = time.perf_counter()
     a = table_a(bl, cache)
     t_a = time.perf_counter() - t0

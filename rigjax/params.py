@@ -289,7 +289,8 @@ class TemplateParams:
     """``skeleton="auto"`` (:mod:`rigjax.template_select`): the built-in templates tried, each
     template's median right-rig penalty, and whether scores are normalised by it. ``variants``:
     template -> the template it varies (tried only when that one ranks first). ``min_span`` /
-    ``span_tie_gap``: a collapsed best template loses a near tie to one that spans the mesh
+    ``span_tie_gap``: a collapsed best template loses a near tie to one that spans the mesh;
+    ``variant_margin``: a variant ranks above its base only when it scores this fraction lower
     (:func:`rigjax.template_select.rank_templates`)."""
 
     candidates: tuple[str, ...] = _c()
@@ -299,6 +300,7 @@ class TemplateParams:
     normalize: bool = _c()
     min_span: float = _c(ge=0, le=2)
     span_tie_gap: float = _c(ge=0)
+    variant_margin: float = _c(ge=0, le=1)
 
 
 @dataclass(frozen=True)

@@ -43,7 +43,9 @@ def rank_templates(results: dict, params: TemplateParams | None = None,
     and a template that spans it scores within ``span_tie_gap``, the spanning one ranks first: a near
     tie in penalty is decided by which template describes the whole character (dev: the stegosaurus,
     human 0.360 with span 0.37 against quadruped 0.394 with span 0.61; right rigs span >= 0.72, and no
-    other dev choice changes, benchmarks/bench_trust_e2e.py)."""
+    other dev choice changes, benchmarks/bench_trust_e2e.py). A variant of a template
+    (``[template] variants``) ranks first only when its score is below ``1 - variant_margin`` times
+    its base's (and the base has not collapsed where the variant spans)."""
     p = default_options().template if params is None else params
     spans = spans or {}
     rows = [
@@ -59,6 +61,16 @@ def rank_templates(results: dict, params: TemplateParams | None = None,
             if r["span"] is not None and r["span"] >= p.min_span:
                 rows.insert(0, rows.pop(i))
                 break
+    # A variant (the horse varies the quadruped) ranks first only when it beats its base by more
+    # than a penalty changes between frames of one character: otherwise the choice between them
+    # is noise, and the same character turned would get the other one.
+    base = dict(p.variants).get(rows[0]["template"]) if rows else None
+    i = next((i for i, r in enumerate(rows) if r["template"] == base), None)
+    if i is not None and np.isfinite(rows[i]["score"]):
+        top, b = rows[0], rows[i]
+        collapsed = b["span"] is not None and b["span"] < p.min_span and (top["span"] or 0.0) >= p.min_span
+        if not top["score"] < (1.0 - p.variant_margin) * b["score"] and not collapsed:
+            rows.insert(0, rows.pop(i))
     return rows
 
 

@@ -105,6 +105,25 @@ def test_a_collapsed_template_loses_a_near_tie_to_one_that_spans_the_mesh():
     assert rank_templates(pens, spans={"human": 0.8, "quadruped": 0.9})[0]["template"] == "human"
 
 
+def test_a_variant_ranks_first_only_when_it_beats_its_base_clearly():
+    # The horse varies the quadruped: a lead within [template] variant_margin is frame noise.
+    from rigjax.params import default_options
+
+    m = default_options().template.variant_margin
+    assert 0 < m < 1
+    close = {"human": 0.1, "quadruped": 0.0193, "horse": 0.0193 * (1 - m / 2)}
+    assert [r["template"] for r in rank_templates(close)] == ["quadruped", "horse", "human"]
+    clear = {"human": 0.1, "quadruped": 0.0193, "horse": 0.0193 * (1 - 2 * m)}
+    assert rank_templates(clear)[0]["template"] == "horse"
+    # the span rule brings a near-tied variant first over a collapsed human; its base, as near,
+    # takes its place
+    pens = {"human": 0.3595, "horse": 0.3797, "quadruped": 0.3941}
+    spans = {"human": 0.37, "horse": 0.66, "quadruped": 0.61}
+    assert [r["template"] for r in rank_templates(pens, spans=spans)][0] == "quadruped"
+    # ... but not a base that collapsed where the variant spans
+    assert rank_templates(pens, spans={**spans, "quadruped": 0.3})[0]["template"] == "horse"
+
+
 def test_auto_template_picks_the_quadruped_for_the_dev_stegosaurus():
     require_shared("corpus", "rigged_more")
     from rigjax.evaluate import shared_root
