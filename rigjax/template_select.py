@@ -77,17 +77,18 @@ def rank_templates(results: dict, params: TemplateParams | None = None,
 def relevant_below(scores, params: TemplateParams | None = None, verdict=None) -> float:
     """The penalty below which a further template's frames can still matter, given the ``scores``
     of the templates already embedded (an iterable of floats): the best of them plus the margins
-    that decide anything about a close template (the span tie of :func:`rank_templates` or the
-    verdict's ``min_template_gap``, whichever is larger) and, should that template win, the
-    verdict's ``min_axis_gap`` on its own runner-up frame. A template whose best frame scores above
-    it loses with a gap no verdict threshold sees; ``inf`` with no finite score or with normalised
-    scores (not in penalty units)."""
+    that decide anything about a close template (the span tie of :func:`rank_templates`, the
+    variant margin or the verdict's ``min_template_gap``, whichever is largest) and, should that
+    template win, the verdict's ``min_axis_gap`` on its own runner-up frame. A template whose best
+    frame scores above it loses with a gap no verdict threshold sees; ``inf`` with no finite score
+    or with normalised scores (not in penalty units)."""
     p = default_options().template if params is None else params
     v = default_options().verdict if verdict is None else verdict
     finite = [float(x) for x in scores if np.isfinite(x)]
     if not finite or p.normalize:
         return np.inf
-    return min(finite) + max(p.span_tie_gap, v.min_template_gap) + v.min_axis_gap
+    best = min(finite)
+    return best + max(p.span_tie_gap, v.min_template_gap, p.variant_margin * best) + v.min_axis_gap
 
 
 def select_template(graph, vertices, templates: dict, weights=None, *, orient_frame: bool = True,
