@@ -30,7 +30,7 @@ from rigjax.params import default_options
 from rigjax.skeleton import load_skeleton
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_orient_prune import CORPUS, check_dev, dev_meshes  # noqa: E402
+from bench_orient_prune import CORPUS, check_dev, dev_meshes, same  # noqa: E402
 
 
 def outcome(m, opts) -> tuple[tuple, float]:
@@ -53,13 +53,6 @@ def outcome(m, opts) -> tuple[tuple, float]:
     # The axis gap's value matters where the check could fire; above the bound it is some frame's.
     a += (round(choice["axis_gap"], 12) if choice.get("axis_gap", np.inf) < 2 * v.min_axis_gap else None,)
     return a, time.perf_counter() - t0
-
-
-def same(x: tuple, y: tuple) -> bool:
-    return len(x) == len(y) and all(
-        (isinstance(a, float) and isinstance(b, float) and np.isnan(a) and np.isnan(b)) or a == b
-        for a, b in zip(x, y)
-    )
 
 
 @float64

@@ -431,21 +431,16 @@ class _Problem:
         ``tree``: the subtree bound ``htree`` (the exact search) instead of ``hmin``/``hfloor``."""
         R, K = len(sites), len(self.cands[m])
         h = np.zeros((R, K))
-        if tree:  # each unplaced joint whose parent is placed carries its whole subtree
-            for j in range(m + 1, self.C):
-                pj = self.parent[j]
-                if pj < m:
-                    h += self.htree[j, sites[:, pj]][:, None]
-                elif pj == m:
-                    h += self.htree[j, self.cands[m]][None, :]
-            return h
+        # With ``tree`` each unplaced joint whose parent is placed carries its whole subtree, so
+        # the joints below it add nothing more; without, each adds its own floor.
+        table = self.htree if tree else self.hmin
         for j in range(m + 1, self.C):
             pj = self.parent[j]
             if pj < m:
-                h += self.hmin[j, sites[:, pj]][:, None]
+                h += table[j, sites[:, pj]][:, None]
             elif pj == m:
-                h += self.hmin[j, self.cands[m]][None, :]
-            else:
+                h += table[j, self.cands[m]][None, :]
+            elif not tree:
                 h += self.hfloor[j]
         return h
 
