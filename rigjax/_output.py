@@ -4,10 +4,14 @@ from __future__ import annotations
 
 import glob
 import os
-from collections.abc import Sequence
+import re
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 from .errors import RigError
+
+#: The mesh formats :func:`rigjax.mesh.load_mesh` reads (a folder or pattern of a batch keeps these).
+SUPPORTED_SUFFIXES = (".obj", ".off", ".ply", ".stl", ".glb", ".gltf")
 
 
 def check_output_folder(out: str | Path) -> Path:
@@ -41,3 +45,36 @@ def is_batch(items: Sequence[str | os.PathLike]) -> bool:
         return True
     item = str(items[0])
     return Path(item).is_dir() or is_pattern(item)
+
+
+def _natural(path: Path):
+    """Sort key: Model9 before Model10."""
+    return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", str(path))]
+
+
+def expand_meshes(items: Iterable[str | os.PathLike]) -> list[Path]:
+    """Files, folders (their mesh files, not recursive) and glob patterns (``**`` recurses) -> mesh
+    paths, in argument order, folders and patterns sorted naturally, each file once. A file that
+    does not exist stays (its row will say so); a folder or pattern with no mesh is a RigError."""
+    out, seen = [], set()
+    for item in items:
+        p = Path(item)
+        if p.is_dir():
+            found = sorted((q for q in p.iterdir() if q.is_file() and q.suffix.lower() in SUPPORTED_SUFFIXES),
+                           key=_natural)
+            if not found:
+                raise RigError(f"{p}: no mesh files in this folder ({' '.join(SUPPORTED_SUFFIXES)})")
+        elif is_pattern(str(item)):
+            hits = (Path(q) for q in glob.glob(str(item), recursive=True))
+            found = sorted((q for q in hits if q.is_file() and q.suffix.lower() in SUPPORTED_SUFFIXES),
+                           key=_natural)
+            if not found:
+                raise RigError(f"{item}: no mesh file matches this pattern")
+        else:
+            found = [p]
+        for q in found:
+            key = os.path.abspath(q)
+            if key not in seen:
+                seen.add(key)
+                out.append(q)
+    return out

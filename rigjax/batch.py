@@ -28,16 +28,14 @@ change is still done).
 
 from __future__ import annotations
 
-import glob
 import hashlib
 import importlib.util
 import json
 import multiprocessing
 import os
-import re
 import sys
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
@@ -49,9 +47,8 @@ from tqdm import tqdm
 
 from . import pipeline
 from ._cache import enable_compilation_cache
-from ._output import check_output_folder, is_batch, is_pattern
+from ._output import check_output_folder, expand_meshes, is_batch
 from .errors import RigError
-from .mesh import SUPPORTED_SUFFIXES
 from .params import Options, as_dict
 from .skeleton import Skeleton, load_skeleton
 
@@ -76,39 +73,6 @@ def default_jobs() -> int:
 
 
 # ------------------------------------------------------------------------------------- inputs
-
-
-def _natural(path: Path):
-    """Sort key: Model9 before Model10."""
-    return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", str(path))]
-
-
-def expand_meshes(items: Iterable[str | os.PathLike]) -> list[Path]:
-    """Files, folders (their mesh files, not recursive) and glob patterns (``**`` recurses) -> mesh
-    paths, in argument order, folders and patterns sorted naturally, each file once. A file that
-    does not exist stays (its row will say so); a folder or pattern with no mesh is a RigError."""
-    out, seen = [], set()
-    for item in items:
-        p = Path(item)
-        if p.is_dir():
-            found = sorted((q for q in p.iterdir() if q.is_file() and q.suffix.lower() in SUPPORTED_SUFFIXES),
-                           key=_natural)
-            if not found:
-                raise RigError(f"{p}: no mesh files in this folder ({' '.join(SUPPORTED_SUFFIXES)})")
-        elif is_pattern(str(item)):
-            hits = (Path(q) for q in glob.glob(str(item), recursive=True))
-            found = sorted((q for q in hits if q.is_file() and q.suffix.lower() in SUPPORTED_SUFFIXES),
-                           key=_natural)
-            if not found:
-                raise RigError(f"{item}: no mesh file matches this pattern")
-        else:
-            found = [p]
-        for q in found:
-            key = os.path.abspath(q)
-            if key not in seen:
-                seen.add(key)
-                out.append(q)
-    return out
 
 
 def _unique_names(paths: Sequence[Path]) -> list[str]:

@@ -42,11 +42,31 @@ def _precheck(args) -> None:
     check_output_folder(args.out)
 
 
+def _precheck_batch(args) -> list[Path]:
+    """The cheap checks of a batch, before JAX is imported: the output folder, ``--joints``, the
+    configuration and template, and the meshes (a folder or pattern with none is a one-line error
+    at once). Returns the mesh paths."""
+    from ._output import check_output_folder, expand_meshes
+    from .params import load_options
+    from .skeleton import load_skeleton
+
+    check_output_folder(args.out)
+    if args.joints:
+        raise RigError("--joints gives the joints of one mesh: rig one mesh with it")
+    meshes = expand_meshes(args.mesh)
+    load_options(args.config)
+    if args.skeleton != "auto":
+        load_skeleton(args.skeleton)
+    return meshes
+
+
 def _cmd_rig(args) -> int:
     from ._output import is_batch
 
     batch = is_batch(args.mesh)
-    if not batch:
+    if batch:
+        args.mesh = _precheck_batch(args)
+    else:
         _precheck(args)
     _start(release=not batch)  # one rig: nothing it builds is needed after it
     if batch:
@@ -89,13 +109,10 @@ def _cmd_rig(args) -> int:
 
 
 def _rig_batch(args) -> int:
-    """``rigjax rig`` with several meshes, a folder or a pattern: ``--out DIR/<stem>/`` each."""
-    from ._output import check_output_folder
+    """``rigjax rig`` with several meshes, a folder or a pattern: ``--out DIR/<stem>/`` each
+    (``args.mesh``: the paths :func:`_precheck_batch` found)."""
     from .batch import rig_many
 
-    check_output_folder(args.out)
-    if args.joints:
-        raise RigError("--joints gives the joints of one mesh: rig one mesh with it")
     rows = rig_many(
         args.mesh, args.out, jobs=args.jobs, scheduler=args.scheduler, skeleton=args.skeleton,
         config=args.config, hints=_parse_hints(args.hint), beam_width=args.beam_width,

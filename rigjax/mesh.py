@@ -34,10 +34,10 @@ from PIL import Image
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from ._output import SUPPORTED_SUFFIXES  # defined there without numeric imports, for the CLI
 from .errors import MeshError
 from .params import NormalizeParams, default_options
 
-SUPPORTED_SUFFIXES = (".obj", ".off", ".ply", ".stl", ".glb", ".gltf")
 # Bounding-box diagonals outside this range cannot be prepared in float64 (squared areas over/underflow).
 _MIN_SIZE, _MAX_SIZE = 1e-50, 1e50
 

@@ -55,6 +55,33 @@ def test_cli_help_does_not_import_jax(tmp_path):
     assert r.stdout.strip().splitlines()[-1] == "False"
 
 
+def test_a_bad_batch_is_refused_before_jax_loads(tmp_path):
+    """A pattern or folder with no mesh, or a bad configuration for a batch, is a one-line error
+    (exit 1) before JAX is imported; a good batch's meshes are found the same way."""
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "meshes").mkdir()
+    for name in ("b10.obj", "b9.obj", "notes.txt"):
+        (tmp_path / "meshes" / name).write_text("")
+    code = (
+        "import sys\n"
+        "from rigjax.cli import _precheck_batch, build_parser, main\n"
+        f"d = {str(tmp_path)!r}\n"
+        "codes = [main(['rig', d + '/none/*.obj', '--out', d + '/o']),\n"
+        "         main(['rig', d + '/empty', '--out', d + '/o']),\n"
+        "         main(['rig', d + '/meshes', '--skeleton', 'octopus', '--out', d + '/o'])]\n"
+        "args = build_parser().parse_args(['rig', d + '/meshes', '--out', d + '/o'])\n"
+        "print(codes, [p.name for p in _precheck_batch(args)], 'jax' in sys.modules)\n"
+    )
+    r = _python(code, tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().splitlines()[-1] == "[1, 1, 1] ['b9.obj', 'b10.obj'] False", r.stdout
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 3 and all(line.startswith("rigjax rig: error: ") for line in lines), r.stderr
+    assert "no mesh file matches this pattern" in lines[0] and "no mesh files in this folder" in lines[1]
+    assert "octopus" in lines[2], lines[2]
+    assert not (tmp_path / "o").exists()
+
+
 def test_compilation_cache_is_opt_in(tmp_path):
     code = (
         "import jax, rigjax\n"
