@@ -26,37 +26,39 @@ def _start(release: bool = False) -> None:
     release_between_stages(release)
 
 
+def _check_config_and_template(args) -> None:
+    """``--config`` and ``--skeleton`` read without JAX: a bad one is a one-line error at once."""
+    from .params import load_options
+    from .skeleton import load_skeleton
+
+    load_options(args.config)
+    if args.skeleton != "auto":
+        load_skeleton(args.skeleton)
+
+
 def _precheck(args) -> None:
     """The cheap checks of one ``rig`` run, before JAX is imported: a wrong path, configuration,
     template or output folder is a one-line error at once."""
     from ._output import check_output_folder
-    from .params import load_options
-    from .skeleton import load_skeleton
 
     mesh = Path(args.mesh[0])
     if not mesh.exists():
         raise RigError(f"{mesh}: no such file")
-    load_options(args.config)
-    if args.skeleton != "auto":
-        load_skeleton(args.skeleton)
+    _check_config_and_template(args)
     check_output_folder(args.out)
 
 
 def _precheck_batch(args) -> list[Path]:
     """The cheap checks of a batch, before JAX is imported: the output folder, ``--joints``, the
-    configuration and template, and the meshes (a folder or pattern with none is a one-line error
-    at once). Returns the mesh paths."""
+    meshes (a folder or pattern with none is a one-line error at once), the configuration and
+    template. Returns the mesh paths."""
     from ._output import check_output_folder, expand_meshes
-    from .params import load_options
-    from .skeleton import load_skeleton
 
     check_output_folder(args.out)
     if args.joints:
         raise RigError("--joints gives the joints of one mesh: rig one mesh with it")
     meshes = expand_meshes(args.mesh)
-    load_options(args.config)
-    if args.skeleton != "auto":
-        load_skeleton(args.skeleton)
+    _check_config_and_template(args)
     return meshes
 
 
