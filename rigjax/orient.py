@@ -64,6 +64,12 @@ def angle_between(R1, R2) -> float:
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 
+def same_rotation(R1, R2, atol: float = 1e-9) -> bool:
+    """Whether two rotations are one up to rounding (products of snapped frames are not exact, and
+    the angle of nearly equal rotations is ill-conditioned: use the entries)."""
+    return bool(np.allclose(np.asarray(R1), np.asarray(R2), atol=atol))
+
+
 # ----------------------------------------------------------------------------------------------
 # Front/back cues. Each is a signed number, in units of the mesh height H, computed in a candidate
 # frame (y up, +z the candidate front) from the embedding's joints, the mesh vertices and the
@@ -145,6 +151,110 @@ def frame_cues(names, joints, vertices, centres=None, radii=None) -> dict[str, f
 
 
 # ----------------------------------------------------------------------------------------------
+# Mirror symmetry. Characters are built left/right symmetric, so the plane that maps the surface
+# onto itself gives the lateral axis exactly; snapping it to a coordinate axis undoes a turn about
+# the up axis that the 24 axis frames cannot (a turned character otherwise gets yaws from a grid).
+
+
+@dataclasses.dataclass(frozen=True)
+class MirrorPlane:
+    """The best mirror plane of a surface: ``normal`` (3,) unit vector, ``offset`` (the plane is
+    ``x @ normal == offset``, same units as the vertices), ``residual``: mean distance from the
+    mirrored surface samples to the nearest sample, in bounding-box diagonals, each distance capped
+    at ``cap`` (a held prop costs at most ``cap``); about 0.005 for a symmetric mesh."""
+
+    normal: np.ndarray
+    offset: float
+    residual: float
+
+
+def _hemisphere(n: int) -> np.ndarray:
+    """(n, 3) unit vectors spread evenly over the hemisphere z > 0 (a Fibonacci lattice)."""
+    i = np.arange(n) + 0.5
+    z = 1.0 - i / n
+    r = np.sqrt(1.0 - z * z)
+    t = np.pi * (1.0 + np.sqrt(5.0)) * i
+    return np.stack([r * np.cos(t), r * np.sin(t), z], axis=1)
+
+
+def mirror_plane(vertices, faces, params: OrientParams | None = None, cap: float = 0.05) -> MirrorPlane:
+    """The mirror plane of a triangle mesh (:class:`MirrorPlane`).
+
+    vertices : (V, 3), faces : (F, 3). ``[orient] mirror_samples`` surface points (area-weighted,
+    fixed seed) are mirrored through candidate planes (through the median of the samples along
+    the normal) and matched to four times as many. The candidates are the principal axes (for a
+    symmetric shape the mirror normal is one) and ``mirror_directions`` directions over the
+    hemisphere, screened with an eighth of the points; the best two are refined by Nelder-Mead
+    (half of the points) and scored with all.
+    About 0.1 s. No library finds a mirror plane; the nearest-neighbour queries are scipy's."""
+    import trimesh
+    from scipy.optimize import minimize
+    from scipy.spatial import cKDTree
+
+    params = default_options().orient if params is None else params
+    V = np.asarray(vertices, dtype=np.float64)
+    diag = float(np.linalg.norm(np.ptp(V, axis=0))) or 1.0
+    # The mirrored points are a subsample of a denser target set: a symmetric surface then scores
+    # near the target's sample spacing, far below a posed or lopsided one.
+    m = int(params.mirror_samples)
+    T, _ = trimesh.sample.sample_surface(trimesh.Trimesh(V, np.asarray(faces), process=False), 4 * m, seed=0)
+    tree = cKDTree(T)
+    P = T[:m]  # the samples are in random order: any prefix is a subsample
+
+    def residuals(N, X):
+        """(k,) capped mean mirror distance of the points X for each of the k unit normals N."""
+        H = X @ N.T - np.median(T @ N.T, axis=0)  # (n, k) signed heights above each plane
+        Q = X[None] - 2.0 * H.T[..., None] * N[:, None]  # (k, n, 3) mirrored points
+        d, _ = tree.query(Q.reshape(-1, 3), distance_upper_bound=cap * diag)  # inf beyond the cap
+        return np.mean(np.minimum(d.reshape(len(N), -1) / diag, cap), axis=1)
+
+    def tilted(x, n0, e1, e2):
+        n = n0 + x[0] * e1 + x[1] * e2
+        return float(residuals((n / np.linalg.norm(n))[None], P[: max(m // 2, 1)])[0])
+
+    _, E = np.linalg.eigh(np.cov(P.T))
+    cands = np.concatenate([E.T, _hemisphere(int(params.mirror_directions))])
+    first = np.argsort(residuals(cands, P[: max(m // 8, 1)]))[:2]
+    best = (np.inf, cands[0])
+    for n0 in cands[first]:
+        a = np.eye(3)[int(np.argmin(np.abs(n0)))]
+        e1 = np.cross(n0, a)
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(n0, e1)
+        step = 0.05  # radians: about the spacing of the hemisphere's directions over 4
+        r = minimize(tilted, np.zeros(2), args=(n0, e1, e2), method="Nelder-Mead",
+                     options={"xatol": 2e-3, "fatol": 1e-6, "maxiter": 40,
+                              "initial_simplex": [[0.0, 0.0], [step, 0.0], [0.0, step]]})
+        if r.fun < best[0]:
+            n = n0 + r.x[0] * e1 + r.x[1] * e2
+            best = (float(r.fun), n / np.linalg.norm(n))
+    n = best[1]
+    return MirrorPlane(normal=n, offset=float(np.median(T @ n)), residual=float(residuals(n[None], P)[0]))
+
+
+def mirror_angle(R, normal) -> float:
+    """Degrees between the template's x axis of frame ``R`` (rig ``V @ R.T``), taken back to the
+    mesh's frame, and the line of the mirror plane's ``normal`` (0..90)."""
+    c = abs(float(np.asarray(R)[0] @ np.asarray(normal))) / float(np.linalg.norm(normal))
+    return float(np.degrees(np.arccos(min(c, 1.0))))
+
+
+def snap_to_axis(direction) -> tuple[np.ndarray, float]:
+    """The least rotation S that turns ``direction`` (3,) onto the nearest signed coordinate axis,
+    and its angle in degrees."""
+    d = np.asarray(direction, dtype=np.float64)
+    d = d / np.linalg.norm(d)
+    k = int(np.argmax(np.abs(d)))
+    a = np.zeros(3)
+    a[k] = np.sign(d[k])
+    axis = np.cross(d, a)
+    angle = float(np.arctan2(np.linalg.norm(axis), d @ a))
+    if np.linalg.norm(axis) < 1e-12:
+        return np.eye(3), 0.0
+    return rotation_about_axis(axis, angle), float(np.degrees(angle))
+
+
+# ----------------------------------------------------------------------------------------------
 # The search
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -166,6 +276,8 @@ class OrientResult:
     beat : the ``beat`` the search was given: frames whose penalty could not be below it were not
         searched, so ``penalty`` (when at least ``beat``) and ``axis_runner_up_penalty`` (when above
         it) are only some frame's, not the least (inf: every frame was searched).
+    snap, snap_degrees : the rotation the 24 frames were turned by first (from the mirror plane;
+        identity when none) and its angle. yaws_tried : whether ``[orient] yaw_degrees`` were tried.
     """
 
     R: np.ndarray
@@ -181,6 +293,9 @@ class OrientResult:
     candidates: list
     seconds: float
     beat: float = np.inf
+    snap: np.ndarray = dataclasses.field(default_factory=lambda: np.eye(3))
+    snap_degrees: float = 0.0
+    yaws_tried: bool = True
 
 
 @dataclasses.dataclass(eq=False)
@@ -326,7 +441,8 @@ def front_votes(cues_a, pen_a, cues_b, pen_b, cueset) -> dict[str, float]:
 
 
 def orient(graph, reduced, vertices, weights=None, *, hints=None, params: OrientParams | None = None,
-           embed_params: EmbeddingParams | None = None, beat: float = np.inf) -> OrientResult:
+           embed_params: EmbeddingParams | None = None, beat: float = np.inf,
+           mirror: MirrorPlane | None = None) -> OrientResult:
     """Try the 24 axis-aligned frames (and yaws about the best up axis), pick the frame.
 
     Parameters
@@ -342,6 +458,12 @@ def orient(graph, reduced, vertices, weights=None, *, hints=None, params: Orient
         margins that template choice and the verdict look at): a frame whose search's lower bound
         is not below it is not searched, and rescues look only below it. The result is then exact
         below ``beat`` (``OrientResult.beat``); default inf: every frame that can matter is searched.
+    mirror : the mesh's :func:`mirror_plane` (same frame as ``graph``), or None. When its residual
+        is at most ``[orient] mirror_max_residual``, the 24 frames are first turned by the least
+        rotation that puts its normal on a coordinate axis (``OrientResult.snap``; none below
+        ``mirror_min_snap_degrees``); only the frames whose x axis is within ``mirror_max_angle``
+        of the normal are searched (all 24 when none of them fits), and when the best frame has
+        the normal across its up axis no yaws are tried: the mirror fixes the turn about it.
 
     Up and body axes come from the discrete penalty (lowest of the 24 frames); front versus back
     (the frame versus its 180-degree yaw partner) from the cue votes (:func:`front_votes`).
@@ -370,12 +492,26 @@ def orient(graph, reduced, vertices, weights=None, *, hints=None, params: Orient
         if not done:
             return beat
         P = yaw(180.0) @ done[0].R
-        return min(beat, next((f.penalty for f in done[1:] if angle_between(f.R, P) > 1e-6), np.inf))
+        return min(beat, next((f.penalty for f in done[1:] if not same_rotation(f.R, P)), np.inf))
 
-    frames = [get(Q) for Q in axis_rotations()]
-    _screen_until(frames, reduced, weights, params, embed_params, needed)
-    _rescue_dead(frames, reduced, weights, params, embed_params, budget, needed=needed)
-    best = min(frames, key=lambda f: f.penalty)
+    S, snap_deg = np.eye(3), 0.0
+    use_mirror = mirror is not None and mirror.residual <= params.mirror_max_residual
+    if use_mirror:
+        S, snap_deg = snap_to_axis(mirror.normal)
+        if snap_deg < params.mirror_min_snap_degrees:
+            S, snap_deg = np.eye(3), 0.0
+    Rs = [Q @ S for Q in axis_rotations()]
+    # A character's left/right lies across its mirror plane: with a clear plane only the 8 frames
+    # that put the template's x axis on its normal are searched, unless none of them fits.
+    across = [not use_mirror or mirror_angle(R, mirror.normal) <= params.mirror_max_angle for R in Rs]
+    frames = [get(R) for R, a in zip(Rs, across) if a]
+    for _ in range(2):
+        _screen_until(frames, reduced, weights, params, embed_params, needed)
+        _rescue_dead(frames, reduced, weights, params, embed_params, budget, needed=needed)
+        best = min(frames, key=lambda f: f.penalty)
+        if np.isfinite(best.penalty) or len(frames) == len(Rs):
+            break
+        frames = [get(R) for R in Rs]
     if not np.isfinite(best.penalty):
         below = "" if not np.isfinite(beat) else f" with a penalty below {beat:.4g}"
         raise EmbeddingError(
@@ -385,7 +521,10 @@ def orient(graph, reduced, vertices, weights=None, *, hints=None, params: Orient
     # The yaw is chosen for the pair (frame, its 180-degree partner) together, so that the cues
     # compare two exactly opposite frames. A yawed pair must win by the margin (on upright dev
     # characters small yaws often score a little lower without fitting better).
-    pairs = [(get(yaw(a) @ Q0), get(yaw(180.0 + a) @ Q0)) for a in (0.0, *params.yaw_degrees)]
+    yaws = params.yaw_degrees
+    if use_mirror and abs((Q0 @ mirror.normal)[1]) < 0.5:  # the mirror's normal is across the up axis
+        yaws = ()
+    pairs = [(get(yaw(a) @ Q0), get(yaw(180.0 + a) @ Q0)) for a in (0.0, *yaws)]
     for f in pairs[0]:
         run(f.R)
     # A yawed frame whose bound is not below this cannot give a pair that wins by the margin.
@@ -403,7 +542,7 @@ def orient(graph, reduced, vertices, weights=None, *, hints=None, params: Orient
         run(f.R)
         if f.embedding is None and f.rescued is not True:
             _rescue(f, reduced, weights, params, embed_params)
-    angles = (0.0, 180.0, *params.yaw_degrees, *(180.0 + a for a in params.yaw_degrees))
+    angles = (0.0, 180.0, *yaws, *(180.0 + a for a in yaws))
     family = [yaw(a) @ Q0 for a in angles]
     cueset = cue_set(names, params)
     cues = []
@@ -417,7 +556,7 @@ def orient(graph, reduced, vertices, weights=None, *, hints=None, params: Orient
     if sides[0].embedding is None or (sides[1].embedding is not None and score < 0):
         sides, cues, score = sides[::-1], cues[::-1], -score
         votes = {k: -v for k, v in votes.items()}
-    others = [f for f in frames if min(angle_between(f.R, F) for F in family) > 1e-6]
+    others = [f for f in frames if not any(same_rotation(f.R, F) for F in family)]
     other = min(others, key=lambda f: f.penalty) if others else None
     return OrientResult(
         R=sides[0].R, penalty=float(sides[0].penalty), embedding=sides[0].embedding,
@@ -426,7 +565,8 @@ def orient(graph, reduced, vertices, weights=None, *, hints=None, params: Orient
         axis_runner_up_penalty=np.inf if other is None else float(other.penalty),
         cues={"chosen": cues[0], "runner_up": cues[1]}, votes=votes,
         candidates=[(f.R, float(f.penalty)) for f in cache.values() if f.screened],
-        seconds=time.perf_counter() - t0, beat=float(beat),
+        seconds=time.perf_counter() - t0, beat=float(beat), snap=S, snap_degrees=snap_deg,
+        yaws_tried=bool(yaws),
     )
 
 
@@ -474,12 +614,18 @@ def parse_rotation(specs) -> np.ndarray:
 
 
 def frame_check(graph, reduced, vertices, weights=None, *, embedding=None, hints=None,
-                params: OrientParams | None = None, embed_params: EmbeddingParams | None = None) -> dict:
+                params: OrientParams | None = None, embed_params: EmbeddingParams | None = None,
+                mirror: MirrorPlane | None = None) -> dict:
     """Check the frame the mesh is already in (a user's ``--rotate``, or none) for the verdict:
-    ``{"front_score", "axis_gap", "flip_penalty", "best_other_R", "best_other_penalty"}``.
+    ``{"front_score", "axis_gap", "flip_penalty", "best_other_R", "best_other_penalty",
+    "mirror_angle"}``.
 
     front_score : cue votes of this frame over its 180-degree yaw partner (> 0: this frame).
-    axis_gap : best penalty among the other axis frames minus this frame's penalty.
+    axis_gap : best penalty among the other axis frames minus this frame's penalty; with a
+        ``mirror`` plane (:func:`mirror_plane` of ``vertices``) whose residual is at most
+        ``[orient] mirror_max_residual``, only among the frames whose x axis is within
+        ``mirror_max_angle`` of its normal (as :func:`orient` searches), and ``mirror_angle`` is
+        this frame's (:func:`mirror_angle`; None without a clear plane).
     ``embedding`` : this frame's discrete embedding if already computed (saves one search).
     Costs up to 24 + 1 discrete searches (no exact fallback); another frame whose search's lower
     bound is above the best other frame found is not searched."""
@@ -511,12 +657,16 @@ def frame_check(graph, reduced, vertices, weights=None, *, embedding=None, hints
     cb = {} if flip.embedding is None else frame_cues(
         names, flip.embedding.joints, rotate_points(V, F), flip.graph.centres, flip.graph.radii)
     votes = front_votes(ca, pen, cb, flip.penalty, cue_set(names, params))
-    others = [_prepare(graph, reduced, weights, Q, hints, params, embed_params)
-              for Q in axis_rotations()[1:] if angle_between(Q, F) > 1e-6]
+    clear = mirror is not None and mirror.residual <= params.mirror_max_residual
+    Qs = [Q for Q in axis_rotations()[1:] if not same_rotation(Q, F)]
+    if clear:
+        Qs = [Q for Q in Qs if mirror_angle(Q, mirror.normal) <= params.mirror_max_angle] or Qs
+    others = [_prepare(graph, reduced, weights, Q, hints, params, embed_params) for Q in Qs]
     _screen_until(others, reduced, weights, params, embed_params, least)
     # Only frames that might beat this one are worth rescuing.
     _rescue_dead(others, reduced, weights, params, embed_params, budget, below=pen, needed=least)
     ob = min(others, key=lambda f: f.penalty)
     return {"front_score": float(sum(votes.values())), "votes": votes, "axis_gap": float(ob.penalty - pen),
             "flip_penalty": float(flip.penalty), "best_other_R": ob.R,
-            "best_other_penalty": float(ob.penalty)}
+            "best_other_penalty": float(ob.penalty),
+            "mirror_angle": mirror_angle(np.eye(3), mirror.normal) if clear else None}

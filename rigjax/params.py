@@ -271,6 +271,11 @@ class OrientParams:
         frames per search, lowest dead-end partial penalty first, only while that partial is below
         both the best complete penalty found and ``rescue_max_partial``; when the exact search
         finds nothing, a beam of ``rescue_beam_width``.
+    mirror_samples, mirror_directions : surface samples and candidate plane normals of
+        :func:`rigjax.orient.mirror_plane`. mirror_max_residual : a mirror plane is used only with a
+        residual at most this (0: never); mirror_min_snap_degrees : a smaller snap is not made;
+        mirror_max_angle : then only frames whose x axis is within this of its normal (degrees)
+        are searched and count as the axis runner-up.
     """
 
     yaw_degrees: tuple[float, ...] = _c(ge=-180, le=180)
@@ -282,6 +287,11 @@ class OrientParams:
     rescue_beam_width: int = _c(ge=1, le=4096)
     human_cues: FrozenMap = _c(gt=0)
     fourleg_cues: FrozenMap = _c(gt=0)
+    mirror_samples: int = _c(ge=100, le=1_000_000)
+    mirror_directions: int = _c(ge=1, le=100_000)
+    mirror_max_residual: float = _c(ge=0)
+    mirror_min_snap_degrees: float = _c(ge=0, le=45)
+    mirror_max_angle: float = _c(ge=0, le=90)
 
 
 @dataclass(frozen=True)
@@ -316,6 +326,7 @@ class VerdictParams:
     max_asymmetry: float = _c(ge=0)
     min_front_score: float = _c()
     min_axis_gap: float = _c()
+    max_mirror_angle: float = _c(ge=0, le=90)
     min_template_gap: float = _c()
     not_exact_is_doubtful: bool = _c()
 

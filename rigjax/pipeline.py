@@ -28,7 +28,16 @@ from .geometry import embedding_span, map_hints, rotation_about_axis
 from .io import gltf, pinocchio
 from .mesh import Mesh, load_mesh, mesh_from_arrays, write_obj
 from .motion import load_motion
-from .orient import OrientResult, frame_check, frame_rotation, orient, rotate_points, screen
+from .orient import (
+    OrientResult,
+    frame_check,
+    frame_rotation,
+    mirror_angle,
+    mirror_plane,
+    orient,
+    rotate_points,
+    screen,
+)
 from .params import EmbeddingParams, Options, load_options
 from .placement import load_placement, load_rest, place_inside
 from .refine import refine_embedding
@@ -519,6 +528,9 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
         if hints else None
     )
     weights = np.asarray(opts.weights.discrete)
+    mirror = None
+    if R_user is None and opts.orient.mirror_max_residual > 0:
+        mirror = stages.run("mirror", mirror_plane, base.vertices, base.faces, params=opts.orient)
     found: dict[str, Any] = {}
     searched_below: dict[str, float] = {}
     names = {t.name for t in templates}
@@ -537,7 +549,7 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
             if R_user is None:
                 found[t.name] = stages.run(
                     "orient", orient, disc.graph, red, base.vertices, weights, hints=hints_n,
-                    params=opts.orient, embed_params=opts.embedding, beat=beat,
+                    params=opts.orient, embed_params=opts.embedding, beat=beat, mirror=mirror,
                 )
             else:
                 found[t.name] = stages.run(
@@ -590,11 +602,17 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
     res = found[skel.name]
     choice["front_score"] = float(res.front_score)
     choice["axis_gap"] = float(res.axis_runner_up_penalty - res.penalty)
+    if mirror is not None and mirror.residual <= opts.orient.mirror_max_residual:
+        choice["mirror_angle"] = mirror_angle(res.R, mirror.normal)
     report["orientation"] = {
         "source": "auto", "R": res.R, "penalty": res.penalty, "runner_up": res.runner_up,
         "runner_up_penalty": res.runner_up_penalty, "front_score": res.front_score,
         "axis_runner_up": res.axis_runner_up, "axis_runner_up_penalty": res.axis_runner_up_penalty,
         "votes": res.votes, "seconds": res.seconds,
+        "mirror": None if mirror is None else {
+            "normal": mirror.normal, "residual": mirror.residual,
+            "used": mirror.residual <= opts.orient.mirror_max_residual,
+            "snap_degrees": res.snap_degrees, "yaws_tried": res.yaws_tried},
     }
     if np.allclose(res.R, np.eye(3), atol=1e-12):
         return skel, None, m, disc, choice
@@ -636,11 +654,14 @@ def _verdict(work: Mesh, skel: Skeleton, disc, emb, choice: dict, opts: Options,
         hints_n = (
             map_hints(hints, work.to_normalized, work.scale) or None
         )
+        mirror = (mirror_plane(work.vertices, work.faces, params=opts.orient)
+                  if opts.orient.mirror_max_residual > 0 else None)
         fc = frame_check(
             disc.graph, reduced, work.vertices, np.asarray(opts.weights.discrete), embedding=emb,
-            hints=hints_n, params=opts.orient, embed_params=opts.embedding,
+            hints=hints_n, params=opts.orient, embed_params=opts.embedding, mirror=mirror,
         )
-        choice = {**choice, "front_score": fc["front_score"], "axis_gap": fc["axis_gap"]}
+        choice = {**choice, "front_score": fc["front_score"], "axis_gap": fc["axis_gap"],
+                  "mirror_angle": fc["mirror_angle"]}
     signals = rig_signals(
         skel.names, skel.parents, np.asarray(emb.joints), work.vertices, symmetric=skel.symmetric,
         signed_distance=disc.field.value, penalty=emb.penalty, basis=emb.basis,
@@ -648,6 +669,7 @@ def _verdict(work: Mesh, skel: Skeleton, disc, emb, choice: dict, opts: Options,
         axis_gap=choice.get("axis_gap"), template_gap=choice.get("template_gap"),
         typical_penalty=opts.template.typical_penalty.get(skel.name),
         template=skel.name if choice.get("auto_template") else None,
+        mirror_angle=choice.get("mirror_angle"),
     )
     out = verdict(signals, opts.verdict)
     out["signals"] = signals

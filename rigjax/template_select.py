@@ -93,16 +93,18 @@ def relevant_below(scores, params: TemplateParams | None = None, verdict=None) -
 
 def select_template(graph, vertices, templates: dict, weights=None, *, orient_frame: bool = True,
                     params: TemplateParams | None = None, orient_params: OrientParams | None = None,
-                    embed_params=None):
+                    embed_params=None, mirror=None):
     """Embed each template (a ``{name: ReducedSkeleton}``), with its own orientation search when
     ``orient_frame``, and rank them. Returns ``(ranking, {name: OrientResult or Embedding})``;
     ``ranking[0]["template"]`` is the choice and ``ranking[0]["score"] - ranking[1]["score"]`` the
-    margin (see rigjax.verdict ``template_gap``)."""
+    margin (see rigjax.verdict ``template_gap``). ``mirror``: the mesh's
+    :func:`rigjax.orient.mirror_plane`, for the orientation searches (see :func:`rigjax.orient.orient`)."""
     out, pens, spans = {}, {}, {}
     for name, red in templates.items():
         try:
             if orient_frame:
-                r = orient(graph, red, vertices, weights, params=orient_params, embed_params=embed_params)
+                r = orient(graph, red, vertices, weights, params=orient_params, embed_params=embed_params,
+                           mirror=mirror)
                 pens[name] = r.penalty
                 spans[name] = embedding_span(r.embedding.joints, rotate_points(vertices, r.R))
             else:

@@ -25,7 +25,7 @@ def bone_samples(joints, parents, per_bone: int = 10) -> np.ndarray:
 
 def rig_signals(names, parents, joints, vertices, *, symmetric=None, signed_distance=None,
                 penalty=None, basis=None, exact=None, front_score=None, axis_gap=None,
-                template_gap=None, typical_penalty=None, template=None,
+                template_gap=None, typical_penalty=None, template=None, mirror_angle=None,
                 outside_tolerance: float = 0.005) -> dict:
     """Signals of a rig in the template frame (y up, facing +z, left at -x; normalized units).
 
@@ -40,6 +40,8 @@ def rig_signals(names, parents, joints, vertices, *, symmetric=None, signed_dist
         this template (``[template] typical_penalty`` of the options) -> signal ``penalty_ratio``.
         template : the template's name when it was chosen automatically (``skeleton="auto"``): a
         poor fit then means that no template fits the shape (signal ``template``, a str).
+        mirror_angle : degrees between the template's x axis and the normal of the mesh's clear
+        mirror plane (rigjax.orient.mirror_angle; None without one).
     """
     J = np.asarray(joints, dtype=np.float64)
     V = np.asarray(vertices, dtype=np.float64)
@@ -79,7 +81,7 @@ def rig_signals(names, parents, joints, vertices, *, symmetric=None, signed_dist
         for k, v in zip(BASIS_NAMES, np.asarray(basis, dtype=np.float64)):
             s[f"basis.{k}"] = float(v)
     for k, v in (("exact", exact), ("front_score", front_score), ("axis_gap", axis_gap),
-                 ("template_gap", template_gap)):
+                 ("template_gap", template_gap), ("mirror_angle", mirror_angle)):
         if v is not None:
             s[k] = v if isinstance(v, bool) else float(v)
     if template is not None:
@@ -112,6 +114,8 @@ def verdict(signals: dict, params: VerdictParams | None = None) -> dict:
     over("asymmetry", p.max_asymmetry, "left and right limbs differ in length")
     under("front_score", p.min_front_score, "front and back are hard to tell apart")
     under("axis_gap", p.min_axis_gap, "another up/body axis fits almost as well")
+    over("mirror_angle", p.max_mirror_angle,
+         "the skeleton's left/right is not across the mesh's mirror plane")
     under("template_gap", p.min_template_gap, "another template fits almost as well")
     if s.get("exact") is False:
         if p.not_exact_is_doubtful:

@@ -12,11 +12,14 @@ from rigjax.orient import (
     angle_between,
     axis_rotations,
     frame_rotation,
+    mirror_angle,
+    mirror_plane,
     orient,
     parse_rotation,
     rotate_points,
     rotated_graph,
     screen,
+    snap_to_axis,
     yaw,
 )
 from rigjax.params import default_options
@@ -86,6 +89,99 @@ def test_orient_recovers_quadruped(quadruped, k, deg):
     Rin = yaw(deg) @ axis_rotations()[k]
     r, err = _recover(*quadruped, "quadruped", Rin)
     assert err < 15.0, (err, r.votes)
+
+
+def test_snap_to_axis_is_the_least_rotation_onto_the_nearest_axis():
+    d = yaw(15.0) @ np.array([1.0, 0.0, 0.0])
+    S, deg = snap_to_axis(d)
+    assert np.isclose(deg, 15.0) and np.allclose(S @ d, [1.0, 0.0, 0.0])
+    assert np.allclose(S, yaw(-15.0))  # about the axis across both (here the up axis)
+    S, deg = snap_to_axis([0.0, -2.0, 0.0])
+    assert deg == 0.0 and np.allclose(S, np.eye(3))
+
+
+def test_same_rotation_holds_across_rounding():
+    # A snapped frame's 180-degree partner is found as yaw(180) @ (Q @ S) and as (yaw(180) @ Q) @ S;
+    # the two differ by rounding, where the angle between them is ill-conditioned (arccos near 1).
+    from rigjax.orient import same_rotation
+
+    S, _ = snap_to_axis([0.93, 0.02, -0.37])
+    for Q in axis_rotations():
+        assert same_rotation(yaw(180.0) @ (Q @ S), (yaw(180.0) @ Q) @ S)
+        assert not same_rotation(Q @ S, yaw(180.0) @ Q @ S)
+
+
+@pytest.mark.parametrize("k, deg", [(0, 0.0), (5, 15.0), (13, -20.0)])
+def test_mirror_plane_of_a_turned_character(biped, quadruped, k, deg):
+    # The procedural characters are left/right symmetric about x = 0.5: turned by R, the plane's
+    # normal is R @ e_x; the residual is that of a symmetric mesh.
+    R = axis_rotations()[k] @ yaw(deg)
+    for m, _ in (biped, quadruped):
+        mp = mirror_plane(rotate_points(m.vertices, R), m.faces)
+        assert np.degrees(np.arccos(min(1.0, abs(mp.normal @ R[:, 0])))) < 1.0
+        assert mp.residual < default_options().orient.mirror_max_residual
+        assert np.isclose(abs(mp.offset - mp.normal @ rotate_points([[0.5, 0.5, 0.5]], R)[0]), 0.0,
+                          atol=0.01)
+
+
+def test_a_lopsided_mesh_has_a_large_mirror_residual(biped):
+    # The biped with one arm's vertices pulled far out: no plane maps it onto itself.
+    m, _ = biped
+    V = np.asarray(m.vertices).copy()
+    arm = (V[:, 0] > 0.65) & (V[:, 1] > 0.6)
+    V[arm] += [0.0, 0.0, 0.3]
+    assert mirror_plane(V, m.faces).residual > default_options().orient.mirror_max_residual
+
+
+@pytest.mark.parametrize("k, deg", [(5, 15.0), (13, -17.0)])
+def test_orient_with_the_mirror_snaps_the_turn(biped, k, deg):
+    m, disc = biped
+    Rin = yaw(deg) @ axis_rotations()[k]
+    g = rotated_graph(disc.graph, Rin.T)
+    V = rotate_points(m.vertices, Rin.T)
+    mp = mirror_plane(V, m.faces)
+    r = orient(g, reduce_skeleton(load_skeleton("human")), V, mirror=mp)
+    assert angle_between(r.R, Rin) < 1.0, angle_between(r.R, Rin)
+    assert abs(r.snap_degrees - abs(deg)) < 1.0 and not r.yaws_tried
+    # Only the 8 frames with the template's x axis on the mirror normal were searched.
+    assert len(r.candidates) <= 8 and all(mirror_angle(R, mp.normal) < 1.0 for R, _ in r.candidates)
+    assert mirror_angle(r.axis_runner_up, mp.normal) < 1.0
+    # ... and the axis runner-up has other axes: neither the frame nor its 180-degree partner.
+    assert min(angle_between(r.axis_runner_up, F) for F in (r.R, r.runner_up)) > 45.0
+
+
+def test_orient_searches_every_frame_when_no_frame_across_the_mirror_fits(biped, monkeypatch):
+    import rigjax.orient as O
+
+    m, disc = biped
+    mp = mirror_plane(m.vertices, m.faces)
+    real = O._run_screen
+
+    def no_fit_across(f, *a, **k):  # every frame across the mirror plane "dies" with nothing found
+        if mirror_angle(f.R, mp.normal) < 30.0:
+            f.screened, f.dead, f.rescued, f.problem = True, None, True, None
+            return f
+        return real(f, *a, **k)
+
+    monkeypatch.setattr(O, "_run_screen", no_fit_across)
+    r = orient(disc.graph, reduce_skeleton(load_skeleton("human")), m.vertices, mirror=mp)
+    assert np.isfinite(r.penalty) and mirror_angle(r.R, mp.normal) > 30.0
+    assert len(r.candidates) > 8
+
+
+def test_frame_check_with_the_mirror(biped):
+    from rigjax.orient import frame_check
+
+    m, d = biped
+    red = reduce_skeleton(load_skeleton("human"))
+    mp = mirror_plane(m.vertices, m.faces)
+    ok = frame_check(d.graph, red, m.vertices, mirror=mp)
+    assert ok["mirror_angle"] < 1.0 and mirror_angle(ok["best_other_R"], mp.normal) < 1.0
+    assert ok["axis_gap"] >= frame_check(d.graph, red, m.vertices)["axis_gap"]  # fewer rivals
+    T = yaw(90.0)  # facing sideways: the template's x axis is the mesh's front
+    V = rotate_points(m.vertices, T)
+    side = frame_check(rotated_graph(d.graph, T), red, V, mirror=mirror_plane(V, m.faces))
+    assert side["mirror_angle"] > 85.0
 
 
 def test_frame_check_of_a_right_and_a_flipped_frame(biped):

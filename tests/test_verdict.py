@@ -60,6 +60,23 @@ def test_mirrored_frame_is_doubtful(biped):
     assert any("front" in r for r in v["reasons"])
 
 
+def test_a_frame_turned_off_the_mirror_plane_is_doubtful(biped):
+    # Turned 90 degrees about the up axis, the human's left/right runs along the character's
+    # front: the skeleton may still fit, but not across the mesh's mirror plane.
+    from rigjax.orient import mirror_angle, mirror_plane
+
+    c, m, d = biped
+    skel = load_skeleton("human")
+    emb = discrete_embed(d.graph, reduce_skeleton(skel))
+    normal = mirror_plane(m.vertices, m.faces).normal
+    right = _signals(skel, c.normalized_joints(m), m.vertices, d, emb, front_score=3.0, axis_gap=0.2,
+                     mirror_angle=mirror_angle(np.eye(3), normal))
+    assert verdict(right)["status"] == "ok"
+    turned = {**right, "mirror_angle": mirror_angle(yaw(90.0), normal)}
+    v = verdict(turned)
+    assert v["status"] == "doubtful" and any("mirror plane" in r for r in v["reasons"]), v
+
+
 def test_rank_templates_is_fair():
     r = rank_templates({"human": 0.02, "quadruped": 0.03})
     assert r[0]["template"] == "human"
