@@ -278,6 +278,8 @@ class OrientResult:
         it) are only some frame's, not the least (inf: every frame was searched).
     snap, snap_degrees : the rotation the 24 frames were turned by first (from the mirror plane;
         identity when none) and its angle. yaws_tried : whether ``[orient] yaw_degrees`` were tried.
+    mirror_used : whether a clear mirror plane decided the frames (False without one, and when a
+        frame off it fitted far better: ``[orient] mirror_overrule``).
     """
 
     R: np.ndarray
@@ -296,6 +298,7 @@ class OrientResult:
     snap: np.ndarray = dataclasses.field(default_factory=lambda: np.eye(3))
     snap_degrees: float = 0.0
     yaws_tried: bool = True
+    mirror_used: bool = False
 
 
 @dataclasses.dataclass(eq=False)
@@ -461,9 +464,11 @@ def orient(graph, reduced, vertices, weights=None, *, hints=None, params: Orient
     mirror : the mesh's :func:`mirror_plane` (same frame as ``graph``), or None. When its residual
         is at most ``[orient] mirror_max_residual``, the 24 frames are first turned by the least
         rotation that puts its normal on a coordinate axis (``OrientResult.snap``; none below
-        ``mirror_min_snap_degrees``); only the frames whose x axis is within ``mirror_max_angle``
-        of the normal are searched (all 24 when none of them fits), and when the best frame has
-        the normal across its up axis no yaws are tried: the mirror fixes the turn about it.
+        ``mirror_min_snap_degrees``); the frames whose x axis is within ``mirror_max_angle`` of
+        the normal are searched first, and the others count only below ``mirror_overrule`` times
+        the best of them (if one is, the plane is not used: no snap, all 24 frames and the yaws).
+        With the plane used and the normal across the best frame's up axis no yaws are tried:
+        the mirror fixes the turn about it.
 
     Up and body axes come from the discrete penalty (lowest of the 24 frames); front versus back
     (the frame versus its 180-degree yaw partner) from the cue votes (:func:`front_votes`).
@@ -494,24 +499,36 @@ def orient(graph, reduced, vertices, weights=None, *, hints=None, params: Orient
         P = yaw(180.0) @ done[0].R
         return min(beat, next((f.penalty for f in done[1:] if not same_rotation(f.R, P)), np.inf))
 
+    clear = mirror is not None and mirror.residual <= params.mirror_max_residual
     S, snap_deg = np.eye(3), 0.0
-    use_mirror = mirror is not None and mirror.residual <= params.mirror_max_residual
-    if use_mirror:
+    if clear:
         S, snap_deg = snap_to_axis(mirror.normal)
         if snap_deg < params.mirror_min_snap_degrees:
             S, snap_deg = np.eye(3), 0.0
     Rs = [Q @ S for Q in axis_rotations()]
-    # A character's left/right lies across its mirror plane: with a clear plane only the 8 frames
-    # that put the template's x axis on its normal are searched, unless none of them fits.
-    across = [not use_mirror or mirror_angle(R, mirror.normal) <= params.mirror_max_angle for R in Rs]
-    frames = [get(R) for R, a in zip(Rs, across) if a]
-    for _ in range(2):
-        _screen_until(frames, reduced, weights, params, embed_params, needed)
-        _rescue_dead(frames, reduced, weights, params, embed_params, budget, needed=needed)
-        best = min(frames, key=lambda f: f.penalty)
-        if np.isfinite(best.penalty) or len(frames) == len(Rs):
-            break
-        frames = [get(R) for R in Rs]
+    frames = [get(R) for R in Rs]
+    use_mirror = False
+    if clear:
+        # A character's left/right lies across its mirror plane: the 8 frames that put the
+        # template's x axis on its normal are searched first, and another frame wins only by
+        # fitting far better (the plane of a flat figure can be its front/back one instead).
+        inside = [f for f in frames if mirror_angle(f.R, mirror.normal) <= params.mirror_max_angle]
+        outside = [f for f in frames if all(f is not i for i in inside)]
+        _screen_until(inside, reduced, weights, params, embed_params, needed)
+        _rescue_dead(inside, reduced, weights, params, embed_params, budget, needed=needed)
+        limit = min(beat, params.mirror_overrule * min(f.penalty for f in inside))
+        _screen_until(outside, reduced, weights, params, embed_params, lambda fs: limit)
+        _rescue_dead(outside, reduced, weights, params, embed_params, budget, below=limit,
+                     needed=lambda fs: limit)
+        use_mirror = not any(f.penalty < limit for f in outside)
+        if use_mirror:
+            frames = inside
+        elif snap_deg:  # overruled: the snap came from the wrong plane
+            S, snap_deg = np.eye(3), 0.0
+            frames = [get(R) for R in axis_rotations()]
+    _screen_until(frames, reduced, weights, params, embed_params, needed)
+    _rescue_dead(frames, reduced, weights, params, embed_params, budget, needed=needed)
+    best = min(frames, key=lambda f: f.penalty)
     if not np.isfinite(best.penalty):
         below = "" if not np.isfinite(beat) else f" with a penalty below {beat:.4g}"
         raise EmbeddingError(
@@ -566,7 +583,7 @@ def orient(graph, reduced, vertices, weights=None, *, hints=None, params: Orient
         cues={"chosen": cues[0], "runner_up": cues[1]}, votes=votes,
         candidates=[(f.R, float(f.penalty)) for f in cache.values() if f.screened],
         seconds=time.perf_counter() - t0, beat=float(beat), snap=S, snap_degrees=snap_deg,
-        yaws_tried=bool(yaws),
+        yaws_tried=bool(yaws), mirror_used=use_mirror,
     )
 
 
@@ -625,7 +642,8 @@ def frame_check(graph, reduced, vertices, weights=None, *, embedding=None, hints
         ``mirror`` plane (:func:`mirror_plane` of ``vertices``) whose residual is at most
         ``[orient] mirror_max_residual``, only among the frames whose x axis is within
         ``mirror_max_angle`` of its normal (as :func:`orient` searches), and ``mirror_angle`` is
-        this frame's (:func:`mirror_angle`; None without a clear plane).
+        this frame's (:func:`mirror_angle`); None without a clear plane, or when a frame off the
+        plane (this one included) fits far better than those across it (``mirror_overrule``).
     ``embedding`` : this frame's discrete embedding if already computed (saves one search).
     Costs up to 24 + 1 discrete searches (no exact fallback); another frame whose search's lower
     bound is above the best other frame found is not searched."""
@@ -658,10 +676,24 @@ def frame_check(graph, reduced, vertices, weights=None, *, embedding=None, hints
         names, flip.embedding.joints, rotate_points(V, F), flip.graph.centres, flip.graph.radii)
     votes = front_votes(ca, pen, cb, flip.penalty, cue_set(names, params))
     clear = mirror is not None and mirror.residual <= params.mirror_max_residual
-    Qs = [Q for Q in axis_rotations()[1:] if not same_rotation(Q, F)]
-    if clear:
-        Qs = [Q for Q in Qs if mirror_angle(Q, mirror.normal) <= params.mirror_max_angle] or Qs
-    others = [_prepare(graph, reduced, weights, Q, hints, params, embed_params) for Q in Qs]
+    others = [_prepare(graph, reduced, weights, Q, hints, params, embed_params)
+              for Q in axis_rotations()[1:] if not same_rotation(Q, F)]
+    if clear:  # as orient() searches: the frames across the plane, the others only far below them
+        here_across = mirror_angle(np.eye(3), mirror.normal) <= params.mirror_max_angle
+        inside = [f for f in others if mirror_angle(f.R, mirror.normal) <= params.mirror_max_angle]
+        outside = [f for f in others if all(f is not i for i in inside)]
+        _screen_until(inside, reduced, weights, params, embed_params, least)
+        _rescue_dead(inside, reduced, weights, params, embed_params, budget, below=pen, needed=least)
+        ref = min([least(inside), *([pen, flip.penalty] if here_across else [])])
+        limit = params.mirror_overrule * ref
+        _screen_until(outside, reduced, weights, params, embed_params, lambda fs: limit)
+        _rescue_dead(outside, reduced, weights, params, embed_params, budget, below=limit,
+                     needed=lambda fs: limit)
+        overruled = any(f.penalty < limit for f in outside) or (
+            not here_across and min(pen, flip.penalty) < limit)
+        clear = not overruled
+        if clear:
+            others = inside
     _screen_until(others, reduced, weights, params, embed_params, least)
     # Only frames that might beat this one are worth rescuing.
     _rescue_dead(others, reduced, weights, params, embed_params, budget, below=pen, needed=least)

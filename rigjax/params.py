@@ -274,8 +274,9 @@ class OrientParams:
     mirror_samples, mirror_directions : surface samples and candidate plane normals of
         :func:`rigjax.orient.mirror_plane`. mirror_max_residual : a mirror plane is used only with a
         residual at most this (0: never); mirror_min_snap_degrees : a smaller snap is not made;
-        mirror_max_angle : then only frames whose x axis is within this of its normal (degrees)
-        are searched and count as the axis runner-up.
+        mirror_max_angle : then the frames whose x axis is within this of its normal (degrees)
+        are searched first and count as the axis runner-up; mirror_overrule : another frame
+        overrules the plane only with a penalty below this fraction of the best of those.
     """
 
     yaw_degrees: tuple[float, ...] = _c(ge=-180, le=180)
@@ -292,6 +293,7 @@ class OrientParams:
     mirror_max_residual: float = _c(ge=0)
     mirror_min_snap_degrees: float = _c(ge=0, le=45)
     mirror_max_angle: float = _c(ge=0, le=90)
+    mirror_overrule: float = _c(gt=0, le=1)
 
 
 @dataclass(frozen=True)

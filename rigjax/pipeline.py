@@ -602,7 +602,7 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
     res = found[skel.name]
     choice["front_score"] = float(res.front_score)
     choice["axis_gap"] = float(res.axis_runner_up_penalty - res.penalty)
-    if mirror is not None and mirror.residual <= opts.orient.mirror_max_residual:
+    if res.mirror_used:
         choice["mirror_angle"] = mirror_angle(res.R, mirror.normal)
     report["orientation"] = {
         "source": "auto", "R": res.R, "penalty": res.penalty, "runner_up": res.runner_up,
@@ -611,7 +611,8 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
         "votes": res.votes, "seconds": res.seconds,
         "mirror": None if mirror is None else {
             "normal": mirror.normal, "residual": mirror.residual,
-            "used": mirror.residual <= opts.orient.mirror_max_residual,
+            "used": res.mirror_used,
+            "overruled": mirror.residual <= opts.orient.mirror_max_residual and not res.mirror_used,
             "snap_degrees": res.snap_degrees, "yaws_tried": res.yaws_tried},
     }
     if np.allclose(res.R, np.eye(3), atol=1e-12):

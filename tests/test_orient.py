@@ -169,6 +169,23 @@ def test_orient_searches_every_frame_when_no_frame_across_the_mirror_fits(biped,
     assert len(r.candidates) > 8
 
 
+def test_a_wrong_mirror_plane_is_overruled(biped):
+    # A flat figure can be more symmetric front to back than left to right (the demo test.obj):
+    # given the biped's front/back plane as its mirror, the frames across it fit far worse than
+    # the upright one, which overrules the plane (in orient and in the verdict's frame check).
+    from rigjax.orient import MirrorPlane, frame_check
+
+    m, disc = biped
+    red = reduce_skeleton(load_skeleton("human"))
+    wrong = MirrorPlane(normal=np.array([0.0, 0.0, 1.0]), offset=0.5, residual=0.001)
+    right = orient(disc.graph, red, m.vertices, mirror=mirror_plane(m.vertices, m.faces))
+    r = orient(disc.graph, red, m.vertices, mirror=wrong)
+    assert right.mirror_used and not r.mirror_used and r.yaws_tried
+    assert angle_between(r.R, np.eye(3)) < 1e-6 and np.isclose(r.penalty, right.penalty)
+    assert any(mirror_angle(R, wrong.normal) < 1.0 for R, _ in r.candidates)  # it was tried first
+    assert frame_check(disc.graph, red, m.vertices, mirror=wrong)["mirror_angle"] is None
+
+
 def test_frame_check_with_the_mirror(biped):
     from rigjax.orient import frame_check
 
