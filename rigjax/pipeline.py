@@ -29,6 +29,7 @@ from .io import gltf, pinocchio
 from .mesh import Mesh, load_mesh, mesh_from_arrays, write_obj
 from .motion import load_motion
 from .orient import (
+    MirrorPlane,
     OrientResult,
     frame_check,
     frame_rotation,
@@ -37,6 +38,7 @@ from .orient import (
     orient,
     rotate_points,
     screen,
+    snap_to_axis,
 )
 from .params import EmbeddingParams, Options, load_options
 from .placement import load_placement, load_rest, place_inside
@@ -517,20 +519,26 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
     if not auto_template and R_user is not None:
         report["orientation"] = {"source": "given", "R": R_user}
         return templates[0], R_user, None, None, choice
-    base = m
-    if R_user is not None:
-        base = mesh_from_arrays(m.input_vertices @ R_user.T, m.faces, source=m.source, params=opts.normalize)
+    base, R_pre, mirror, snap_deg = m, R_user, None, 0.0
+    if R_user is None and opts.orient.mirror_max_residual > 0:
+        mirror = stages.run("mirror", mirror_plane, m.vertices, m.faces, params=opts.orient)
+        S, deg = snap_to_axis(mirror.normal)
+        if mirror.residual <= opts.orient.mirror_max_residual and deg >= opts.orient.mirror_min_snap_degrees:
+            # The mesh is turned by the snap and discretized there (not the graph turned): the
+            # axis frames of a snapped mesh then see the octree of the mesh given upright.
+            R_pre, snap_deg = S, deg
+    if R_pre is not None:
+        base = mesh_from_arrays(m.input_vertices @ R_pre.T, m.faces, source=m.source, params=opts.normalize)
+        if mirror is not None:
+            mirror = _turned_plane(mirror, m, base, R_pre)
     disc = _discretize(base, opts, stages)
     _check_graph(disc, base, templates[0])
-    Rh = np.eye(3) if R_user is None else R_user
+    Rh = np.eye(3) if R_pre is None else R_pre
     hints_n = (
         map_hints(hints, lambda p: base.to_normalized(p @ Rh.T), base.scale)
         if hints else None
     )
     weights = np.asarray(opts.weights.discrete)
-    mirror = None
-    if R_user is None and opts.orient.mirror_max_residual > 0:
-        mirror = stages.run("mirror", mirror_plane, base.vertices, base.faces, params=opts.orient)
     found: dict[str, Any] = {}
     searched_below: dict[str, float] = {}
     names = {t.name for t in templates}
@@ -575,11 +583,11 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
                 choice["front_score"], choice["axis_gap"] = 0.0, 0.0
             report["orientation"] = {
                 "source": "given" if R_user is not None else "as given (no frame fitted)",
-                "R": R_user if R_user is not None else np.eye(3),
+                "R": R_pre if R_pre is not None else np.eye(3),
             }
             if auto_template:
                 report["templates"] = [{"template": t.name, "penalty": float(emb.penalty), "score": None}]
-            return t, R_user, (base if R_user is not None else m), disc, choice
+            return t, R_pre, base, disc, choice
         names = ", ".join(pens)
         raise EmbeddingError(
             f"{m.source}: no template fits ({names}; every axis frame tried)" if R_user is None
@@ -604,20 +612,30 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
     choice["axis_gap"] = float(res.axis_runner_up_penalty - res.penalty)
     if res.mirror_used:
         choice["mirror_angle"] = mirror_angle(res.R, mirror.normal)
+    S = np.eye(3) if R_pre is None else R_pre  # the frames below are of the snapped mesh
     report["orientation"] = {
-        "source": "auto", "R": res.R, "penalty": res.penalty, "runner_up": res.runner_up,
+        "source": "auto", "R": res.R @ S, "penalty": res.penalty, "runner_up": res.runner_up @ S,
         "runner_up_penalty": res.runner_up_penalty, "front_score": res.front_score,
-        "axis_runner_up": res.axis_runner_up, "axis_runner_up_penalty": res.axis_runner_up_penalty,
+        "axis_runner_up": None if res.axis_runner_up is None else res.axis_runner_up @ S,
+        "axis_runner_up_penalty": res.axis_runner_up_penalty,
         "votes": res.votes, "seconds": res.seconds,
         "mirror": None if mirror is None else {
-            "normal": mirror.normal, "residual": mirror.residual,
+            "normal": S.T @ mirror.normal, "residual": mirror.residual,
             "used": res.mirror_used,
             "overruled": mirror.residual <= opts.orient.mirror_max_residual and not res.mirror_used,
-            "snap_degrees": res.snap_degrees, "yaws_tried": res.yaws_tried},
+            "snap_degrees": snap_deg or res.snap_degrees, "yaws_tried": res.yaws_tried},
     }
     if np.allclose(res.R, np.eye(3), atol=1e-12):
-        return skel, None, m, disc, choice
-    return skel, res.R, None, None, choice
+        return skel, R_pre, base, disc, choice
+    return skel, res.R @ S, None, None, choice
+
+
+def _turned_plane(mp: MirrorPlane, m: Mesh, base: Mesh, R) -> MirrorPlane:
+    """The mirror plane ``mp`` of ``m``'s normalized frame in that of ``base`` (``m`` turned by R
+    and normalized again)."""
+    n = R @ mp.normal
+    q = base.to_normalized(m.to_input(mp.offset * mp.normal[None]) @ R.T)[0]
+    return MirrorPlane(normal=n, offset=float(q @ n), residual=mp.residual)
 
 
 def _spans(found: dict, vertices) -> dict[str, float]:

@@ -43,6 +43,24 @@ def test_the_frame_is_found_without_rotate(biped):
     assert r.report["verdict"]["status"] == "ok", r.report["verdict"]["reasons"]
 
 
+def test_a_turned_character_rigs_like_the_upright_one(biped):
+    # Turned by an axis frame and 13 degrees about its up axis: the mirror plane's snap undoes the
+    # turn and the mesh is discretized in the snapped frame, so the rig is the upright one's.
+    from rigjax.orient import yaw
+
+    T = Q_ZUP @ yaw(13.0)  # template frame -> this frame
+    up = rig((biped.vertices, biped.faces), "human", up="+y", forward="+z")
+    r = rig((biped.vertices @ T.T, biped.faces), "human")
+    o = r.report["orientation"]
+    assert abs(o["mirror"]["snap_degrees"] - 13.0) < 1.0 and o["mirror"]["used"]
+    assert np.degrees(np.arccos((np.trace(np.asarray(o["R"]) @ T) - 1) / 2)) < 1.0
+    err = np.linalg.norm(r.joints - up.joints @ T.T, axis=1).max() / _height(biped)
+    assert err < 0.01, err
+    # The frame search's penalty (what the template choice compares) is the upright mesh's too, not
+    # that of the turned mesh's graph turned back (30% higher here).
+    assert abs(o["penalty"] - up.report["discrete"]["penalty"]) < 0.1 * up.report["discrete"]["penalty"]
+
+
 def test_up_and_forward_name_the_frame(biped):
     V = biped.vertices @ Q_ZUP.T
     r = rig((V, biped.faces), "human", up="+z", forward="+x")
