@@ -53,6 +53,7 @@ def test_a_turned_character_rigs_like_the_upright_one(biped):
     r = rig((biped.vertices @ T.T, biped.faces), "human")
     o = r.report["orientation"]
     assert abs(o["mirror"]["snap_degrees"] - 13.0) < 1.0 and o["mirror"]["used"]
+    assert abs(np.asarray(o["mirror"]["normal"]) @ T[:, 0]) > 0.999  # the lateral axis, input frame
     assert np.degrees(np.arccos((np.trace(np.asarray(o["R"]) @ T) - 1) / 2)) < 1.0
     err = np.linalg.norm(r.joints - up.joints @ T.T, axis=1).max() / _height(biped)
     assert err < 0.01, err
