@@ -511,17 +511,21 @@ def _penalties(found: dict) -> dict[str, float]:
     return {k: (np.inf if v is None else float(v.penalty)) for k, v in found.items()}
 
 
-def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints, stages, report):
+def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints, stages, report,
+                               mirror: MirrorPlane | None = None, snap: bool = True):
     """Find the frame (unless given) and the template (if ``auto``) on one discretization of the
-    mesh as given. Returns (skeleton, R or None, the rotated mesh and its discretization when
-    they can be reused (else None, None), choice info for the verdict)."""
+    mesh as given (or as snapped by its mirror plane). Returns (skeleton, R or None, the rotated
+    mesh and its discretization when they can be reused (else None, None), choice info for the
+    verdict). ``mirror``: the mesh's plane if already found; ``snap`` False: not snapped by it."""
     choice: dict[str, Any] = {"auto_template": auto_template}
     if not auto_template and R_user is not None:
         report["orientation"] = {"source": "given", "R": R_user}
         return templates[0], R_user, None, None, choice
-    base, R_pre, mirror, snap_deg = m, R_user, None, 0.0
-    if R_user is None and opts.orient.mirror_max_residual > 0:
+    base, R_pre, snap_deg = m, R_user, 0.0
+    if mirror is None and R_user is None and opts.orient.mirror_max_residual > 0:
         mirror = stages.run("mirror", mirror_plane, m.vertices, m.faces, params=opts.orient)
+    m_plane = mirror  # in m's frame
+    if mirror is not None and snap:
         S, deg = snap_to_axis(mirror.normal)
         if mirror.residual <= opts.orient.mirror_max_residual and deg >= opts.orient.mirror_min_snap_degrees:
             # The mesh is turned by the snap and discretized there (not the graph turned): the
@@ -557,7 +561,8 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
             if R_user is None:
                 found[t.name] = stages.run(
                     "orient", orient, disc.graph, red, base.vertices, weights, hints=hints_n,
-                    params=opts.orient, embed_params=opts.embedding, beat=beat, mirror=mirror,
+                    params=opts.orient, embed_params=opts.embedding, beat=beat,
+                    mirror=mirror if snap else None,
                 )
             else:
                 found[t.name] = stages.run(
@@ -608,6 +613,11 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
         report["orientation"] = {"source": "given", "R": R_user}
         return skel, R_user, base, disc, choice
     res = found[skel.name]
+    if snap_deg and not res.mirror_used:
+        # A frame off the plane fitted far better (orient's mirror_overrule): the snap came from a
+        # wrong plane, so the search is made again on the mesh as given.
+        return _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints, stages,
+                                          report, mirror=m_plane, snap=False)
     choice["front_score"] = float(res.front_score)
     choice["axis_gap"] = float(res.axis_runner_up_penalty - res.penalty)
     if res.mirror_used:

@@ -62,6 +62,28 @@ def test_a_turned_character_rigs_like_the_upright_one(biped):
     assert abs(o["penalty"] - up.report["discrete"]["penalty"]) < 0.1 * up.report["discrete"]["penalty"]
 
 
+def test_a_snap_from_an_overruled_plane_is_undone(biped, monkeypatch):
+    # A wrong clear plane (the biped's front/back one, turned 7 degrees about its up axis) snaps the
+    # mesh, the frames across it fit far worse than the upright one, and the search is made again
+    # on the mesh as given: the same frame and penalty as with no mirror plane at all.
+    import dataclasses
+
+    import rigjax.pipeline as P
+    from rigjax.orient import MirrorPlane, yaw
+    from rigjax.params import default_options
+
+    wrong = MirrorPlane(normal=yaw(7.0) @ np.array([0.0, 0.0, 1.0]), offset=0.5, residual=0.001)
+    monkeypatch.setattr(P, "mirror_plane", lambda *a, **k: wrong)
+    r = rig((biped.vertices, biped.faces), "human")
+    opts = default_options()
+    no_plane = dataclasses.replace(opts, orient=dataclasses.replace(opts.orient, mirror_max_residual=0.0))
+    plain = rig((biped.vertices, biped.faces), "human", config=no_plane)
+    o = r.report["orientation"]
+    assert o["mirror"]["overruled"] and not o["mirror"]["used"] and o["mirror"]["snap_degrees"] == 0.0
+    np.testing.assert_allclose(o["R"], plain.report["orientation"]["R"], atol=1e-9)
+    assert o["penalty"] == plain.report["orientation"]["penalty"]
+
+
 def test_up_and_forward_name_the_frame(biped):
     V = biped.vertices @ Q_ZUP.T
     r = rig((V, biped.faces), "human", up="+z", forward="+x")
