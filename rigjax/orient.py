@@ -408,6 +408,23 @@ def _rescue_dead(frames, reduced, weights, params: OrientParams, embed_params, b
         best = min(best, f.penalty)
 
 
+def _across(frames, mirror: MirrorPlane, params: OrientParams):
+    """(inside, outside): the frames whose template x axis is within ``mirror_max_angle`` of the
+    mirror plane's normal (searched first), and the others."""
+    inside = [f for f in frames if mirror_angle(f.R, mirror.normal) <= params.mirror_max_angle]
+    return inside, [f for f in frames if all(f is not i for i in inside)]
+
+
+def _fits_below(frames, limit: float, reduced, weights, params: OrientParams, embed_params,
+                budget: list[int]) -> bool:
+    """Screen (and rescue) ``frames`` only where one could fit below ``limit``: whether one does
+    (a frame off a mirror plane that overrules it, ``[orient] mirror_overrule``)."""
+    _screen_until(frames, reduced, weights, params, embed_params, lambda fs: limit)
+    _rescue_dead(frames, reduced, weights, params, embed_params, budget, below=limit,
+                 needed=lambda fs: limit)
+    return any(f.penalty < limit for f in frames)
+
+
 def screen(graph, reduced, weights=None, *, hints=None, params: OrientParams | None = None,
            embed_params: EmbeddingParams | None = None):
     """The screening search in the frame as given (``[orient] beam_width``; a dead beam is rescued
@@ -512,15 +529,11 @@ def orient(graph, reduced, vertices, weights=None, *, hints=None, params: Orient
         # A character's left/right lies across its mirror plane: the 8 frames that put the
         # template's x axis on its normal are searched first, and another frame wins only by
         # fitting far better (the plane of a flat figure can be its front/back one instead).
-        inside = [f for f in frames if mirror_angle(f.R, mirror.normal) <= params.mirror_max_angle]
-        outside = [f for f in frames if all(f is not i for i in inside)]
+        inside, outside = _across(frames, mirror, params)
         _screen_until(inside, reduced, weights, params, embed_params, needed)
         _rescue_dead(inside, reduced, weights, params, embed_params, budget, needed=needed)
         limit = min(beat, params.mirror_overrule * min(f.penalty for f in inside))
-        _screen_until(outside, reduced, weights, params, embed_params, lambda fs: limit)
-        _rescue_dead(outside, reduced, weights, params, embed_params, budget, below=limit,
-                     needed=lambda fs: limit)
-        use_mirror = not any(f.penalty < limit for f in outside)
+        use_mirror = not _fits_below(outside, limit, reduced, weights, params, embed_params, budget)
         if use_mirror:
             frames = inside
         elif snap_deg:  # overruled: the snap came from the wrong plane
@@ -680,16 +693,12 @@ def frame_check(graph, reduced, vertices, weights=None, *, embedding=None, hints
               for Q in axis_rotations()[1:] if not same_rotation(Q, F)]
     if clear:  # as orient() searches: the frames across the plane, the others only far below them
         here_across = mirror_angle(np.eye(3), mirror.normal) <= params.mirror_max_angle
-        inside = [f for f in others if mirror_angle(f.R, mirror.normal) <= params.mirror_max_angle]
-        outside = [f for f in others if all(f is not i for i in inside)]
+        inside, outside = _across(others, mirror, params)
         _screen_until(inside, reduced, weights, params, embed_params, least)
         _rescue_dead(inside, reduced, weights, params, embed_params, budget, below=pen, needed=least)
         ref = min([least(inside), *([pen, flip.penalty] if here_across else [])])
         limit = params.mirror_overrule * ref
-        _screen_until(outside, reduced, weights, params, embed_params, lambda fs: limit)
-        _rescue_dead(outside, reduced, weights, params, embed_params, budget, below=limit,
-                     needed=lambda fs: limit)
-        overruled = any(f.penalty < limit for f in outside) or (
+        overruled = _fits_below(outside, limit, reduced, weights, params, embed_params, budget) or (
             not here_across and min(pen, flip.penalty) < limit)
         clear = not overruled
         if clear:
