@@ -89,3 +89,15 @@ def embedding_span(joints, vertices) -> float:
     character a skeleton covers (the verdict's ``span``; a collapsed embedding covers a part)."""
     ext = np.linalg.norm(np.ptp(np.asarray(vertices, dtype=np.float64), axis=0))
     return float(np.linalg.norm(np.ptp(np.asarray(joints, dtype=np.float64), axis=0)) / max(ext, 1e-12))
+
+
+def foot_lift(joints, feet, vertices) -> float | None:
+    """How far the highest foot joint stands above the mesh's lowest point, as a fraction of the
+    mesh height (the y extent; y is up): 0 when every foot is on the ground. ``joints`` (J, 3) and
+    ``vertices`` (V, 3) in one frame; ``feet`` (J,) bool (Skeleton.feet). None without feet."""
+    f = np.flatnonzero(np.asarray(feet, dtype=bool))
+    if not len(f):
+        return None
+    y = np.asarray(vertices, dtype=np.float64)[:, 1]
+    top = float(np.asarray(joints, dtype=np.float64)[f, 1].max())
+    return float((top - y.min()) / max(float(np.ptp(y)), 1e-12))

@@ -302,7 +302,9 @@ class TemplateParams:
     template's median right-rig penalty, and whether scores are normalised by it. ``variants``:
     template -> the template it varies (tried only when that one ranks first). ``min_span`` /
     ``span_tie_gap``: a collapsed best template loses a near tie to one that spans the mesh;
-    ``variant_margin``: a variant ranks above its base only when it scores this fraction lower
+    ``variant_margin``: a variant ranks above its base only when it scores this fraction lower;
+    ``max_foot_lift`` / ``ground_overrule``: a best template whose feet are off the ground loses to
+    one standing on it unless it scores below this fraction of that one's
     (:func:`rigjax.template_select.rank_templates`)."""
 
     candidates: tuple[str, ...] = _c()
@@ -313,6 +315,8 @@ class TemplateParams:
     min_span: float = _c(ge=0, le=2)
     span_tie_gap: float = _c(ge=0)
     variant_margin: float = _c(ge=0, le=1)
+    max_foot_lift: float = _c(ge=0)
+    ground_overrule: float = _c(gt=0, le=1)
 
 
 @dataclass(frozen=True)

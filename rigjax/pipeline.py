@@ -24,7 +24,7 @@ from . import deform, preview
 from ._cache import stage_done
 from ._x64 import float64
 from .errors import EmbeddingError, RefinementError, RigError, SkinningError
-from .geometry import embedding_span, map_hints, rotation_about_axis
+from .geometry import embedding_span, foot_lift, map_hints, rotation_about_axis
 from .io import gltf, pinocchio
 from .mesh import Mesh, load_mesh, mesh_from_arrays, write_obj
 from .motion import load_motion
@@ -550,13 +550,15 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
                 if auto_template and v in names and k in names}
     for t in [t for t in templates if t.name not in variants] + [t for t in templates if t.name in variants]:
         if t.name in variants:
-            ranked = rank_templates(_penalties(found), opts.template, _spans(found, base.vertices))
+            ranked = rank_templates(_penalties(found), opts.template, _spans(found, base.vertices),
+                                    _lifts(found, base.vertices, templates))
             if not np.isfinite(ranked[0]["penalty"]) or ranked[0]["template"] != variants[t.name]:
                 continue
         red = reduce_skeleton(t)
         # Frames of a later template that cannot come near the best so far change no choice and no
         # verdict: they are not searched (the template's ranking row then says "searched_below").
-        beat = relevant_below(_penalties(found).values(), opts.template, opts.verdict)
+        beat = relevant_below(_penalties(found), opts.template, opts.verdict,
+                              _lifts(found, base.vertices, templates))
         try:
             if R_user is None:
                 found[t.name] = stages.run(
@@ -599,7 +601,8 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
             else f"{m.source}: no template fits ({names})",
             joint=templates[0].names[0], best_penalty=0.0,
         )
-    ranking = rank_templates(pens, opts.template, _spans(found, base.vertices))
+    ranking = rank_templates(pens, opts.template, _spans(found, base.vertices),
+                             _lifts(found, base.vertices, templates))
     skel = next(t for t in templates if t.name == ranking[0]["template"])
     if auto_template:
         for r in ranking:
@@ -658,6 +661,20 @@ def _spans(found: dict, vertices) -> dict[str, float]:
             out[name] = embedding_span(res.embedding.joints, rotate_points(vertices, res.R))
         else:
             out[name] = embedding_span(res.joints, vertices)
+    return out
+
+
+def _lifts(found: dict, vertices, templates) -> dict[str, float | None]:
+    """Each template's foot lift (:func:`rigjax.geometry.foot_lift`) in its own frame."""
+    feet = {t.name: t.feet for t in templates}
+    out = {}
+    for name, res in found.items():
+        if res is None:
+            continue
+        if isinstance(res, OrientResult):
+            out[name] = foot_lift(res.embedding.joints, feet[name], rotate_points(vertices, res.R))
+        else:
+            out[name] = foot_lift(res.joints, feet[name], vertices)
     return out
 
 

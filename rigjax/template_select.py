@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import EmbeddingError
-from .geometry import embedding_span
+from .geometry import embedding_span, foot_lift
 from .orient import orient, rotate_points
 from .params import OrientParams, TemplateParams, default_options
 from .search import discrete_embed
@@ -33,7 +33,7 @@ def template_score(name: str, penalty: float, params: TemplateParams | None = No
 
 
 def rank_templates(results: dict, params: TemplateParams | None = None,
-                   spans: dict | None = None) -> list[dict]:
+                   spans: dict | None = None, lifts: dict | None = None) -> list[dict]:
     """Rank ``{template name: penalty}`` (each template's best discrete penalty, e.g. from
     :func:`rigjax.orient.orient`): ``[{"template", "penalty", "score", "span"}, ...]``, best first.
 
@@ -43,22 +43,38 @@ def rank_templates(results: dict, params: TemplateParams | None = None,
     and a template that spans it scores within ``span_tie_gap``, the spanning one ranks first: a near
     tie in penalty is decided by which template describes the whole character (dev: the stegosaurus,
     human 0.360 with span 0.37 against quadruped 0.394 with span 0.61; right rigs span >= 0.72, and no
-    other dev choice changes, benchmarks/bench_trust_e2e.py). A variant of a template
+    other dev choice changes, benchmarks/bench_trust_e2e.py). ``lifts``: ``{template name: foot
+    lift}`` (:func:`rigjax.geometry.foot_lift`; None: no feet). Before that, a best template whose
+    feet are off the ground (lift above ``[template] max_foot_lift``) ranks after the best one
+    standing on it unless it scores below ``ground_overrule`` times that one's: the Foot term of
+    the 2007 penalty is too light to keep a human from standing a quadruped on its tail (dev: the
+    stegosaurus in random frames, human 0.30 with its feet at 16% of the height, quadruped 0.39 on
+    the ground). A variant of a template
     (``[template] variants``) ranks first only when its score is below ``1 - variant_margin`` times
     its base's (and the base has not collapsed where the variant spans)."""
     p = default_options().template if params is None else params
-    spans = spans or {}
+    spans, lifts = spans or {}, lifts or {}
     rows = [
-        dict(template=k, penalty=float(v), score=template_score(k, v, p), span=spans.get(k))
+        dict(template=k, penalty=float(v), score=template_score(k, v, p), span=spans.get(k),
+             foot_lift=lifts.get(k))
         for k, v in results.items()
     ]
     rows.sort(key=lambda r: r["score"])
+
+    def grounded(r) -> bool:
+        return r["foot_lift"] is None or r["foot_lift"] <= p.max_foot_lift
+
+    if rows and not grounded(rows[0]):
+        top = rows[0]
+        i = next((i for i, r in enumerate(rows) if grounded(r) and np.isfinite(r["score"])), None)
+        if i is not None and not top["score"] < p.ground_overrule * rows[i]["score"]:
+            rows.insert(0, rows.pop(i))
     best = rows[0] if rows else None
     if best is not None and best["span"] is not None and best["span"] < p.min_span:
         for i, r in enumerate(rows[1:], start=1):
             if r["score"] - best["score"] > p.span_tie_gap:
                 break
-            if r["span"] is not None and r["span"] >= p.min_span:
+            if r["span"] is not None and r["span"] >= p.min_span and (grounded(r) or not grounded(best)):
                 rows.insert(0, rows.pop(i))
                 break
     # A variant (the horse varies the quadruped) ranks first only when it beats its base by more
@@ -74,21 +90,34 @@ def rank_templates(results: dict, params: TemplateParams | None = None,
     return rows
 
 
-def relevant_below(scores, params: TemplateParams | None = None, verdict=None) -> float:
+def relevant_below(scores, params: TemplateParams | None = None, verdict=None,
+                   lifts: dict | None = None) -> float:
     """The penalty below which a further template's frames can still matter, given the ``scores``
-    of the templates already embedded (an iterable of floats): the best of them plus the margins
-    that decide anything about a close template (the span tie of :func:`rank_templates`, the
-    variant margin or the verdict's ``min_template_gap``, whichever is largest) and, should that
-    template win, the verdict's ``min_axis_gap`` on its own runner-up frame. A template whose best
-    frame scores above it loses with a gap no verdict threshold sees; ``inf`` with no finite score
-    or with normalised scores (not in penalty units)."""
+    of the templates already embedded (an iterable of floats, or ``{name: score}`` with ``lifts``
+    ``{name: foot lift}`` as in :func:`rank_templates`): the best of them plus the margins that
+    decide anything about a close template (the span tie of :func:`rank_templates`, the variant
+    margin or the verdict's ``min_template_gap``, whichever is largest) and, should that template
+    win, the verdict's ``min_axis_gap`` on its own runner-up frame. A template whose feet are off
+    the ground reaches up to its score over ``ground_overrule`` (a template standing on the ground
+    wins below that). A template whose best frame scores above it loses with a gap no verdict
+    threshold sees; ``inf`` with no finite score or with normalised scores (not in penalty units)."""
     p = default_options().template if params is None else params
     v = default_options().verdict if verdict is None else verdict
-    finite = [float(x) for x in scores if np.isfinite(x)]
-    if not finite or p.normalize:
+    lifts = lifts or {}
+    items = scores.items() if isinstance(scores, dict) else ((None, x) for x in scores)
+    reach = []
+    for name, x in items:
+        if not np.isfinite(x):
+            continue
+        x = float(x)
+        r = x + max(p.span_tie_gap, v.min_template_gap, p.variant_margin * x)
+        lift = lifts.get(name)
+        if lift is not None and lift > p.max_foot_lift:
+            r = max(r, x / p.ground_overrule)
+        reach.append(r)
+    if not reach or p.normalize:
         return np.inf
-    best = min(finite)
-    return best + max(p.span_tie_gap, v.min_template_gap, p.variant_margin * best) + v.min_axis_gap
+    return min(reach) + v.min_axis_gap
 
 
 def select_template(graph, vertices, templates: dict, weights=None, *, orient_frame: bool = True,
@@ -99,19 +128,20 @@ def select_template(graph, vertices, templates: dict, weights=None, *, orient_fr
     ``ranking[0]["template"]`` is the choice and ``ranking[0]["score"] - ranking[1]["score"]`` the
     margin (see rigjax.verdict ``template_gap``). ``mirror``: the mesh's
     :func:`rigjax.orient.mirror_plane`, for the orientation searches (see :func:`rigjax.orient.orient`)."""
-    out, pens, spans = {}, {}, {}
+    out, pens, spans, lifts = {}, {}, {}, {}
     for name, red in templates.items():
         try:
             if orient_frame:
                 r = orient(graph, red, vertices, weights, params=orient_params, embed_params=embed_params,
                            mirror=mirror)
-                pens[name] = r.penalty
-                spans[name] = embedding_span(r.embedding.joints, rotate_points(vertices, r.R))
+                J, V = r.embedding.joints, rotate_points(vertices, r.R)
             else:
                 r = discrete_embed(graph, red, weights, params=embed_params, fallback=False)
-                pens[name] = r.penalty
-                spans[name] = embedding_span(r.joints, vertices)
+                J, V = r.joints, vertices
+            pens[name] = r.penalty
+            spans[name] = embedding_span(J, V)
+            lifts[name] = foot_lift(J, red.full.feet, V)
             out[name] = r
         except EmbeddingError:
             pens[name] = np.inf
-    return rank_templates(pens, params, spans), out
+    return rank_templates(pens, params, spans, lifts), out

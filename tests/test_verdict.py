@@ -153,3 +153,66 @@ def test_auto_template_picks_the_quadruped_for_the_dev_stegosaurus():
     ranks = {x["template"]: x for x in r.report["templates"]}
     assert ranks["human"]["score"] < ranks[r.skeleton.name]["score"]  # won on the span, not the penalty
     assert r.report["verdict"]["status"] == "doubtful"  # still a near tie: the verdict says so
+
+
+def test_foot_lift_is_the_highest_foot_over_the_height():
+    from rigjax.geometry import foot_lift
+
+    V = np.array([[0.0, 0.0, 0.0], [1.0, 2.0, 0.0], [0.0, 4.0, 1.0]])  # height 4, floor at 0
+    J = np.array([[0.0, 3.0, 0.0], [0.0, 0.2, 0.0], [0.0, 1.0, 0.0]])
+    assert foot_lift(J, (False, True, True), V) == pytest.approx(0.25)  # the highest foot, 1 / 4
+    assert foot_lift(J, (False, True, False), V) == pytest.approx(0.05)
+    assert foot_lift(J, (False, False, False), V) is None
+
+
+def test_a_template_off_the_ground_loses_to_one_standing_on_it():
+    # The dev stegosaurus in a random frame: the human stands it on its tail (0.299, its highest
+    # foot at 20% of the height), the quadruped stands on its feet (0.392).
+    from rigjax.params import default_options
+    from rigjax.template_select import relevant_below
+
+    p = default_options().template
+    pens = {"human": 0.299, "quadruped": 0.392}
+    lifts = {"human": 0.196, "quadruped": 0.038}
+    assert rank_templates(pens)[0]["template"] == "human"  # the penalty alone
+    r = rank_templates(pens, lifts=lifts)
+    assert [x["template"] for x in r] == ["quadruped", "human"] and r[1]["foot_lift"] == 0.196
+    # a preference, not a rule: off the ground but fitting far better, it stays first
+    far = {"human": 0.9 * p.ground_overrule * 0.392, "quadruped": 0.392}
+    assert rank_templates(far, lifts=lifts)[0]["template"] == "human"
+    # both off the ground, or no feet to judge (None): the penalty decides
+    assert rank_templates(pens, lifts={"human": 0.196, "quadruped": 0.3})[0]["template"] == "human"
+    assert rank_templates(pens, lifts={"human": None, "quadruped": 0.038})[0]["template"] == "human"
+    # ... and the span rule does not bring the lifted template back
+    r = rank_templates(pens, spans={"human": 0.8, "quadruped": 0.4}, lifts=lifts)
+    assert r[0]["template"] == "quadruped"
+    # with only the lifted human embedded, a later template's frames matter up to its score over
+    # ground_overrule (the quadruped's 0.422 in the other random frame lies beyond the margins of
+    # a grounded 0.299) ...
+    human = {"human": 0.299}
+    assert relevant_below([0.299]) < 0.422 < 0.299 / p.ground_overrule <= relevant_below(human, lifts=lifts)
+    assert relevant_below(human) == relevant_below([0.299])
+    # ... and once a template on the ground is embedded, up to its margins
+    assert relevant_below(pens, lifts=lifts) == relevant_below({"quadruped": 0.392})
+
+
+def test_auto_template_does_not_stand_the_dev_stegosaurus_on_its_tail():
+    """Turned to one of bench_trust_e2e's random frames (seed 3), the human fitted the stegosaurus
+    stood on its tail better than the quadruped fitted it on its feet (0.299 vs 0.392)."""
+    require_shared("corpus", "rigged_more")
+    from rigjax.evaluate import shared_root
+    from rigjax.learn.data import dev_ground_truth
+    from rigjax.mesh import load_mesh
+    from rigjax.orient import yaw
+    from rigjax.pipeline import rig
+
+    gt = dev_ground_truth("quaternius_stegosaurus", shared_root(None, dev_fallback=True))
+    m = load_mesh(gt.mesh_path)
+    up = m.input_vertices @ (np.eye(3) if gt.input_rotation is None else gt.input_rotation).T
+    M = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]) @ yaw(-7.2)
+    r = rig((up @ M.T, m.faces), "auto", refine=False)
+    assert r.skeleton.name in ("quadruped", "horse")
+    ranks = {x["template"]: x for x in r.report["templates"]}
+    assert ranks["human"]["penalty"] < ranks[r.skeleton.name]["penalty"]  # won on the ground
+    assert ranks["human"]["foot_lift"] > 0.12 > ranks[r.skeleton.name]["foot_lift"]
+    assert r.report["verdict"]["status"] == "doubtful"  # a poor fit of every template
