@@ -35,7 +35,8 @@ def template_score(name: str, penalty: float, params: TemplateParams | None = No
 def rank_templates(results: dict, params: TemplateParams | None = None,
                    spans: dict | None = None, lifts: dict | None = None) -> list[dict]:
     """Rank ``{template name: penalty}`` (each template's best discrete penalty, e.g. from
-    :func:`rigjax.orient.orient`): ``[{"template", "penalty", "score", "span"}, ...]``, best first.
+    :func:`rigjax.orient.orient`): ``[{"template", "penalty", "score", "span", "foot_lift"}, ...]``,
+    best first.
 
     ``spans``: ``{template name: span}`` of each template's embedding
     (:func:`rigjax.geometry.embedding_span`). When
@@ -48,8 +49,8 @@ def rank_templates(results: dict, params: TemplateParams | None = None,
     feet are off the ground (lift above ``[template] max_foot_lift``) ranks after the best one
     standing on it unless it scores below ``ground_overrule`` times that one's: the Foot term of
     the 2007 penalty is too light to keep a human from standing a quadruped on its tail (dev: the
-    stegosaurus in random frames, human 0.30 with its feet at 16% of the height, quadruped 0.39 on
-    the ground). A variant of a template
+    stegosaurus in random frames, human 0.30 with its highest foot at 20% of the height, quadruped
+    0.39 on the ground). A variant of a template
     (``[template] variants``) ranks first only when its score is below ``1 - variant_margin`` times
     its base's (and the base has not collapsed where the variant spans)."""
     p = default_options().template if params is None else params
