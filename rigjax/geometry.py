@@ -91,13 +91,17 @@ def embedding_span(joints, vertices) -> float:
     return float(np.linalg.norm(np.ptp(np.asarray(joints, dtype=np.float64), axis=0)) / max(ext, 1e-12))
 
 
-def foot_lift(joints, feet, vertices) -> float | None:
-    """How far the highest foot joint stands above the mesh's lowest point, as a fraction of the
-    mesh height (the y extent; y is up): 0 when every foot is on the ground. ``joints`` (J, 3) and
-    ``vertices`` (V, 3) in one frame; ``feet`` (J,) bool (Skeleton.feet). None without feet."""
+def foot_lift(joints, feet, vertices, clearance=None) -> float | None:
+    """How far the highest foot stands above the mesh's lowest point, as a fraction of the mesh
+    height (the y extent; y is up): 0 when every foot is on the ground. ``joints`` (J, 3) and
+    ``vertices`` (V, 3) in one frame; ``feet`` (J,) bool (Skeleton.feet); ``clearance`` (J,) how
+    far below each joint its foot's surface lies (e.g. the radius of its sphere: a joint inside a
+    thick leg stands that high on a foot that touches the ground), default 0. None without feet."""
     f = np.flatnonzero(np.asarray(feet, dtype=bool))
     if not len(f):
         return None
     y = np.asarray(vertices, dtype=np.float64)[:, 1]
-    top = float(np.asarray(joints, dtype=np.float64)[f, 1].max())
-    return float((top - y.min()) / max(float(np.ptp(y)), 1e-12))
+    h = np.asarray(joints, dtype=np.float64)[f, 1]
+    if clearance is not None:
+        h = h - np.asarray(clearance, dtype=np.float64)[f]
+    return float(max(0.0, h.max() - y.min()) / max(float(np.ptp(y)), 1e-12))

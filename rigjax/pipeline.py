@@ -24,7 +24,7 @@ from . import deform, preview
 from ._cache import stage_done
 from ._x64 import float64
 from .errors import EmbeddingError, RefinementError, RigError, SkinningError
-from .geometry import embedding_span, foot_lift, map_hints, rotation_about_axis
+from .geometry import embedding_span, map_hints, rotation_about_axis
 from .io import gltf, pinocchio
 from .mesh import Mesh, load_mesh, mesh_from_arrays, write_obj
 from .motion import load_motion
@@ -47,7 +47,7 @@ from .search import discrete_embed
 from .skeleton import Skeleton, load_skeleton, reduce_skeleton
 from .skin import bone_heat
 from .spheres import discretize
-from .template_select import rank_templates, relevant_below
+from .template_select import embedding_foot_lift, rank_templates, relevant_below
 from .verdict import rig_signals, verdict
 
 
@@ -551,14 +551,14 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
     for t in [t for t in templates if t.name not in variants] + [t for t in templates if t.name in variants]:
         if t.name in variants:
             ranked = rank_templates(_penalties(found), opts.template, _spans(found, base.vertices),
-                                    _lifts(found, base.vertices, templates))
+                                    _lifts(found, base.vertices, templates, disc.graph.radii))
             if not np.isfinite(ranked[0]["penalty"]) or ranked[0]["template"] != variants[t.name]:
                 continue
         red = reduce_skeleton(t)
         # Frames of a later template that cannot come near the best so far change no choice and no
         # verdict: they are not searched (the template's ranking row then says "searched_below").
         beat = relevant_below(_penalties(found), opts.template, opts.verdict,
-                              _lifts(found, base.vertices, templates))
+                              _lifts(found, base.vertices, templates, disc.graph.radii))
         try:
             if R_user is None:
                 found[t.name] = stages.run(
@@ -602,7 +602,7 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
             joint=templates[0].names[0], best_penalty=0.0,
         )
     ranking = rank_templates(pens, opts.template, _spans(found, base.vertices),
-                             _lifts(found, base.vertices, templates))
+                             _lifts(found, base.vertices, templates, disc.graph.radii))
     skel = next(t for t in templates if t.name == ranking[0]["template"])
     if auto_template:
         for r in ranking:
@@ -664,17 +664,19 @@ def _spans(found: dict, vertices) -> dict[str, float]:
     return out
 
 
-def _lifts(found: dict, vertices, templates) -> dict[str, float | None]:
-    """Each template's foot lift (:func:`rigjax.geometry.foot_lift`) in its own frame."""
-    feet = {t.name: t.feet for t in templates}
+def _lifts(found: dict, vertices, templates, radii) -> dict[str, float | None]:
+    """Each template's foot lift (:func:`rigjax.template_select.embedding_foot_lift`) in its own
+    frame; ``radii`` (n,) of the graph searched."""
+    skel = {t.name: t for t in templates}
     out = {}
     for name, res in found.items():
         if res is None:
             continue
+        red = reduce_skeleton(skel[name])
         if isinstance(res, OrientResult):
-            out[name] = foot_lift(res.embedding.joints, feet[name], rotate_points(vertices, res.R))
+            out[name] = embedding_foot_lift(res.embedding, red, radii, rotate_points(vertices, res.R))
         else:
-            out[name] = foot_lift(res.joints, feet[name], vertices)
+            out[name] = embedding_foot_lift(res, red, radii, vertices)
     return out
 
 

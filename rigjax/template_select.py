@@ -32,6 +32,18 @@ def template_score(name: str, penalty: float, params: TemplateParams | None = No
     return float(max(penalty, params.min_penalty) / typ)
 
 
+def embedding_foot_lift(embedding, reduced, radii, vertices) -> float | None:
+    """:func:`rigjax.geometry.foot_lift` of a discrete embedding (a rigjax.search.Embedding of
+    ``reduced``, joints in the frame of ``vertices``): each foot measured from the bottom of its
+    sphere (``radii`` (n,) of the graph searched), where the foot meets the ground."""
+    full = reduced.full
+    clearance = np.zeros(len(full.names))
+    for c, f in enumerate(reduced.c_to_f):
+        if full.feet[f]:
+            clearance[f] = float(np.asarray(radii)[int(embedding.sites[c])])
+    return foot_lift(embedding.joints, full.feet, vertices, clearance)
+
+
 def rank_templates(results: dict, params: TemplateParams | None = None,
                    spans: dict | None = None, lifts: dict | None = None) -> list[dict]:
     """Rank ``{template name: penalty}`` (each template's best discrete penalty, e.g. from
@@ -135,13 +147,13 @@ def select_template(graph, vertices, templates: dict, weights=None, *, orient_fr
             if orient_frame:
                 r = orient(graph, red, vertices, weights, params=orient_params, embed_params=embed_params,
                            mirror=mirror)
-                J, V = r.embedding.joints, rotate_points(vertices, r.R)
+                emb, V = r.embedding, rotate_points(vertices, r.R)
             else:
-                r = discrete_embed(graph, red, weights, params=embed_params, fallback=False)
-                J, V = r.joints, vertices
+                r = emb = discrete_embed(graph, red, weights, params=embed_params, fallback=False)
+                V = vertices
             pens[name] = r.penalty
-            spans[name] = embedding_span(J, V)
-            lifts[name] = foot_lift(J, red.full.feet, V)
+            spans[name] = embedding_span(emb.joints, V)
+            lifts[name] = embedding_foot_lift(emb, red, graph.radii, V)
             out[name] = r
         except EmbeddingError:
             pens[name] = np.inf

@@ -163,6 +163,11 @@ def test_foot_lift_is_the_highest_foot_over_the_height():
     assert foot_lift(J, (False, True, True), V) == pytest.approx(0.25)  # the highest foot, 1 / 4
     assert foot_lift(J, (False, True, False), V) == pytest.approx(0.05)
     assert foot_lift(J, (False, False, False), V) is None
+    # measured from each foot's surface (a joint 0.2 inside its foot touches the ground) ...
+    assert foot_lift(J, (False, True, False), V, clearance=[0.0, 0.2, 0.0]) == pytest.approx(0.0)
+    assert foot_lift(J, (False, True, True), V, clearance=[0.0, 0.2, 0.4]) == pytest.approx(0.15)
+    # ... never below the ground
+    assert foot_lift(J, (False, True, False), V, clearance=[0.0, 0.5, 0.0]) == 0.0
 
 
 def test_a_template_off_the_ground_loses_to_one_standing_on_it():
