@@ -24,19 +24,17 @@ from . import deform, preview
 from ._cache import stage_done
 from ._x64 import float64
 from .errors import EmbeddingError, RefinementError, RigError, SkinningError
-from .geometry import embedding_span, map_hints, rotation_about_axis
+from .geometry import map_hints, rotation_about_axis
 from .io import gltf, pinocchio
 from .mesh import Mesh, load_mesh, mesh_from_arrays, write_obj
 from .motion import load_motion
 from .orient import (
     MirrorPlane,
-    OrientResult,
     frame_check,
     frame_rotation,
     mirror_angle,
     mirror_plane,
     orient,
-    rotate_points,
     screen,
     snap_to_axis,
 )
@@ -47,7 +45,7 @@ from .search import discrete_embed
 from .skeleton import Skeleton, load_skeleton, reduce_skeleton
 from .skin import bone_heat
 from .spheres import discretize
-from .template_select import embedding_foot_lift, rank_templates, relevant_below
+from .template_select import rank_templates, relevant_below, template_fit
 from .verdict import rig_signals, verdict
 
 
@@ -549,16 +547,15 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
     variants = {k: v for k, v in opts.template.variants.items()
                 if auto_template and v in names and k in names}
     for t in [t for t in templates if t.name not in variants] + [t for t in templates if t.name in variants]:
+        spans, lifts = _fits(found, base.vertices, templates, disc.graph.radii)
         if t.name in variants:
-            ranked = rank_templates(_penalties(found), opts.template, _spans(found, base.vertices),
-                                    _lifts(found, base.vertices, templates, disc.graph.radii))
+            ranked = rank_templates(_penalties(found), opts.template, spans, lifts)
             if not np.isfinite(ranked[0]["penalty"]) or ranked[0]["template"] != variants[t.name]:
                 continue
         red = reduce_skeleton(t)
         # Frames of a later template that cannot come near the best so far change no choice and no
         # verdict: they are not searched (the template's ranking row then says "searched_below").
-        beat = relevant_below(_penalties(found), opts.template, opts.verdict,
-                              _lifts(found, base.vertices, templates, disc.graph.radii))
+        beat = relevant_below(_penalties(found), opts.template, opts.verdict, lifts)
         try:
             if R_user is None:
                 found[t.name] = stages.run(
@@ -601,8 +598,7 @@ def _choose_frame_and_template(m, templates, auto_template, R_user, opts, hints,
             else f"{m.source}: no template fits ({names})",
             joint=templates[0].names[0], best_penalty=0.0,
         )
-    ranking = rank_templates(pens, opts.template, _spans(found, base.vertices),
-                             _lifts(found, base.vertices, templates, disc.graph.radii))
+    ranking = rank_templates(pens, opts.template, *_fits(found, base.vertices, templates, disc.graph.radii))
     skel = next(t for t in templates if t.name == ranking[0]["template"])
     if auto_template:
         for r in ranking:
@@ -651,33 +647,15 @@ def _turned_plane(mp: MirrorPlane, m: Mesh, base: Mesh, R) -> MirrorPlane:
     return MirrorPlane(normal=n, offset=float(q @ n), residual=mp.residual)
 
 
-def _spans(found: dict, vertices) -> dict[str, float]:
-    """Each template's embedding span (:func:`rigjax.geometry.embedding_span`) in its own frame."""
-    out = {}
-    for name, res in found.items():
-        if res is None:
-            continue
-        if isinstance(res, OrientResult):
-            out[name] = embedding_span(res.embedding.joints, rotate_points(vertices, res.R))
-        else:
-            out[name] = embedding_span(res.joints, vertices)
-    return out
-
-
-def _lifts(found: dict, vertices, templates, radii) -> dict[str, float | None]:
-    """Each template's foot lift (:func:`rigjax.template_select.embedding_foot_lift`) in its own
-    frame; ``radii`` (n,) of the graph searched."""
+def _fits(found: dict, vertices, templates, radii) -> tuple[dict, dict]:
+    """({template: span}, {template: foot lift}) of the templates embedded so far, each in its
+    own frame (:func:`rigjax.template_select.template_fit`); ``radii`` (n,) of the graph searched."""
     skel = {t.name: t for t in templates}
-    out = {}
+    spans, lifts = {}, {}
     for name, res in found.items():
-        if res is None:
-            continue
-        red = reduce_skeleton(skel[name])
-        if isinstance(res, OrientResult):
-            out[name] = embedding_foot_lift(res.embedding, red, radii, rotate_points(vertices, res.R))
-        else:
-            out[name] = embedding_foot_lift(res, red, radii, vertices)
-    return out
+        if res is not None:
+            spans[name], lifts[name] = template_fit(res, reduce_skeleton(skel[name]), vertices, radii)
+    return spans, lifts
 
 
 def _discretize(m: Mesh, opts: Options, stages) -> Any:

@@ -15,7 +15,7 @@ import numpy as np
 
 from .errors import EmbeddingError
 from .geometry import embedding_span, foot_lift
-from .orient import orient, rotate_points
+from .orient import OrientResult, orient, rotate_points
 from .params import OrientParams, TemplateParams, default_options
 from .search import discrete_embed
 
@@ -42,6 +42,18 @@ def embedding_foot_lift(embedding, reduced, radii, vertices) -> float | None:
         if full.feet[f]:
             clearance[f] = float(np.asarray(radii)[int(embedding.sites[c])])
     return foot_lift(embedding.joints, full.feet, vertices, clearance)
+
+
+def template_fit(result, reduced, vertices, radii) -> tuple[float, float | None]:
+    """(span, foot lift) of a template's embedding (:func:`rigjax.geometry.embedding_span`,
+    :func:`embedding_foot_lift`), the inputs of :func:`rank_templates`' span and ground rules.
+    ``result``: an OrientResult (measured in its frame) or an Embedding (in the frame of
+    ``vertices``) of ``reduced``; ``radii`` (n,) of the graph searched."""
+    if isinstance(result, OrientResult):
+        emb, V = result.embedding, rotate_points(vertices, result.R)
+    else:
+        emb, V = result, vertices
+    return embedding_span(emb.joints, V), embedding_foot_lift(emb, reduced, radii, V)
 
 
 def rank_templates(results: dict, params: TemplateParams | None = None,
@@ -147,13 +159,10 @@ def select_template(graph, vertices, templates: dict, weights=None, *, orient_fr
             if orient_frame:
                 r = orient(graph, red, vertices, weights, params=orient_params, embed_params=embed_params,
                            mirror=mirror)
-                emb, V = r.embedding, rotate_points(vertices, r.R)
             else:
-                r = emb = discrete_embed(graph, red, weights, params=embed_params, fallback=False)
-                V = vertices
+                r = discrete_embed(graph, red, weights, params=embed_params, fallback=False)
             pens[name] = r.penalty
-            spans[name] = embedding_span(emb.joints, V)
-            lifts[name] = embedding_foot_lift(emb, red, graph.radii, V)
+            spans[name], lifts[name] = template_fit(r, red, vertices, graph.radii)
             out[name] = r
         except EmbeddingError:
             pens[name] = np.inf
